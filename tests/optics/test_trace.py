@@ -1,0 +1,210 @@
+"""Real-ray tracing: closed forms, convergence to paraxial values, status codes."""
+
+import math
+
+import numpy as np
+import pytest
+
+from vrr_clinic.optics import kernel as K
+from vrr_clinic.optics.eyes import load_eye
+from vrr_clinic.optics.media import Constant
+from vrr_clinic.optics.rays import RayBundle
+from vrr_clinic.optics.surfaces import (
+    Biconic,
+    CompositeSag,
+    Conic,
+    IdealLens,
+    Plane,
+    Sphere,
+)
+from vrr_clinic.optics.system import Interface, SequentialSystem
+
+AIR = Constant(1.0)
+
+
+def _one(x, y, z, dx, dy, dz, wl=555.0):
+    return RayBundle(np.array([[x], [y], [z]], float), np.array([[dx], [dy], [dz]], float), wl)
+
+
+def test_paraboloid_mirror_focuses_axial_rays_exactly():
+    """A paraboloid (Q = −1) reflects every axis-parallel ray through its focus R/2."""
+    r = 20.0
+    sys_ = SequentialSystem((Interface(Conic(r, -1.0), 0.0, AIR, 50.0, interaction="reflect"),))
+    x = np.linspace(-8, 8, 33)
+    b = RayBundle.collimated(x, np.zeros_like(x), -5.0)
+    out = sys_.trace(b)
+    assert (out.status == K.ALIVE).all()
+    # each reflected ray passes through (0, 0, R/2): check the distance of the line to it
+    f = np.array([0.0, 0.0, r / 2])
+    v = f[:, None] - out.pos
+    cross = np.cross(v.T, out.dir.T)
+    assert np.abs(np.linalg.norm(cross, axis=1)).max() < 1e-12
+
+
+def test_ray_on_axis_of_paraboloid_and_steep_hyperboloid():
+    """On-axis rays: A = 0 in the quadratic for k = −1; steep hyperboloids keep the vertex root."""
+    for k in (-1.0, -3.1316, -25.0, 0.0, 2.0):
+        sys_ = SequentialSystem((Interface(Conic(7.8, k), 1.0, Constant(1.5)),
+                                 Interface(Plane(), 0.0, Constant(1.5), interaction="image")))
+        out = sys_.trace(_one(0, 0, -3, 0, 0, 1))
+        assert out.status[0] == K.ALIVE
+        np.testing.assert_allclose(out.pos[:, 0], [0, 0, 1.0], atol=1e-14)
+        np.testing.assert_allclose(out.dir[:, 0], [0, 0, 1.0], atol=1e-15)
+
+
+def test_conic_roots_match_brute_force_root_finding():
+    """Analytic conic intersection equals a bisection on z − sag(x, y) along the ray."""
+    rng = np.random.default_rng(1)
+    for _ in range(200):
+        r = rng.uniform(-30, 30)
+        if abs(r) < 3:
+            continue
+        k = rng.uniform(-5, 3)
+        surf = Conic(r, k)
+        p = np.array([rng.uniform(-1, 1), rng.uniform(-1, 1), -2.0])
+        d = np.array([rng.uniform(-0.1, 0.1), rng.uniform(-0.1, 0.1), 1.0])
+        d /= np.linalg.norm(d)
+        t, ok = K.conic_intersect(1 / r, k, *p, *d)
+        if not ok:
+            continue
+        hit = p + t * d
+        assert abs(hit[2] - surf.sag(hit[0], hit[1])) < 1e-11
+        # general (Newton) path on the same shape agrees
+        comp = CompositeSag(Conic(r, k))
+        kind, prm, aux = comp.pack()
+        prm[K.P_AUX] = 0
+        t2, ok2 = K.general_intersect(kind, prm, np.ascontiguousarray(aux), *p, *d)
+        assert ok2 and abs(t2 - t) < 1e-10
+
+
+def test_real_rays_converge_to_paraxial_focus():
+    """The axis crossing of a marginal ray tends to the paraxial BFD as its height → 0,
+    with the quadratic (spherical-aberration) law δz ∝ h²."""
+    eye = load_eye("le-grand")
+    sys_ = eye.system(589.3, pupil_mm=8.0)
+    bfd = eye.info(589.3)["bfd_mm"]
+    z_last = sys_.vertex_z_mm[-2]
+    errs = []
+    hs = [0.4, 0.2, 0.1, 0.05, 0.025]
+    for h in hs:
+        b = RayBundle.collimated(np.array([0.0]), np.array([h]), -1.0, wavelength_nm=589.3)
+        out, hits = sys_.trace(b, record=True)
+        p, d = hits[-2, :, 0], out.dir[:, 0]
+        t = -p[1] / d[1]
+        errs.append(p[2] + t * d[2] - z_last - bfd)
+    errs = np.abs(errs)
+    assert errs[-1] < 1e-4
+    ratios = errs[:-1] / errs[1:]
+    np.testing.assert_allclose(ratios, 4.0, rtol=0.05)
+
+
+def test_ideal_lens_focuses_parallel_beam_at_its_focal_length():
+    for power in (10.0, -4.0, 25.0):
+        f = 1000.0 / power
+        sys_ = SequentialSystem((
+            Interface(IdealLens(power, 0.0, power), abs(f) if f > 0 else 50.0, AIR),
+            Interface(Plane(), 0.0, AIR, interaction="image"),
+        ))
+        x = np.array([0.5, 1.0, 3.0])
+        out = sys_.trace(RayBundle.collimated(x, np.zeros(3), -1.0))
+        u = out.dir[0] / out.dir[2]
+        # every ray, at any height, points at the focus (0, 0, f) exactly
+        np.testing.assert_allclose(u, -x / f, rtol=1e-12)
+
+
+def test_ideal_cylinder_lens_has_power_only_across_its_axis():
+    from vrr_clinic.optics.correction import SpheroCyl
+
+    rx = SpheroCyl(0.0, 5.0, 30.0)
+    p = rx.power_matrix_D()
+    sys_ = SequentialSystem((Interface(IdealLens(p[0, 0], p[0, 1], p[1, 1]), 10.0, AIR),
+                             Interface(Plane(), 0.0, AIR, interaction="image")))
+    a = math.radians(30)
+    along = RayBundle.collimated(np.array([math.cos(a)]), np.array([math.sin(a)]), -1.0)
+    across = RayBundle.collimated(np.array([-math.sin(a)]), np.array([math.cos(a)]), -1.0)
+    d_along = sys_.trace(along).dir[:, 0]
+    d_across = sys_.trace(across).dir[:, 0]
+    np.testing.assert_allclose(d_along, [0, 0, 1], atol=1e-15)
+    t = d_across[:2] / d_across[2]
+    np.testing.assert_allclose(t, -5e-3 * np.array([-math.sin(a), math.cos(a)]), rtol=1e-12)
+
+
+def test_status_codes_missed_vignetted_tir():
+    # missed: a small sphere, ray passing beside it
+    sph = SequentialSystem((Interface(Sphere(2.0), 0.0, Constant(1.5), 2.0),))
+    out = sph.trace(_one(3.0, 0, -5, 0, 0, 1))
+    assert out.status[0] == K.MISSED
+    # vignetted: outside the semi-diameter
+    ap = SequentialSystem((Interface(Plane(), 0.0, AIR, 1.0, stop=True, interaction="pass"),))
+    out = ap.trace(RayBundle.collimated(np.array([0.5, 1.5]), np.zeros(2), -1.0))
+    assert list(out.status) == [K.ALIVE, K.VIGNETTED]
+    # TIR: glass to air beyond the critical angle (41.8° for n = 1.5)
+    glass = SequentialSystem((Interface(Plane(), 0.0, AIR),), medium_before=Constant(1.5))
+    for ang, expect in ((41.0, K.ALIVE), (42.5, K.TIR)):
+        a = math.radians(ang)
+        out = glass.trace(_one(0, 0, -1, math.sin(a), 0, math.cos(a)))
+        assert out.status[0] == expect
+    # nothing alive is NaN
+    assert np.isfinite(out.pos).all()
+
+
+def test_bad_input_rays_are_flagged_not_traced():
+    b = RayBundle(np.array([[np.nan, 0.0], [0.0, 0.0], [-1.0, -1.0]]),
+                  np.array([[0.0, 0.0], [0.0, 0.0], [1.0, 0.0]]), 555.0)
+    assert list(b.status) == [K.MISSED, K.MISSED]
+
+
+def test_biconic_meridians_and_gradient():
+    s = Biconic(7.5, 8.2, -0.2, -0.3, axis_deg=30.0)
+    a = math.radians(30.0)
+    r = np.linspace(0, 4, 9)
+    along = s.sag(r * math.cos(a), r * math.sin(a))
+    np.testing.assert_allclose(along, Conic(7.5, -0.2).sag(r, 0 * r), atol=1e-14)
+    across = s.sag(-r * math.sin(a), r * math.cos(a))
+    np.testing.assert_allclose(across, Conic(8.2, -0.3).sag(r, 0 * r), atol=1e-14)
+    # gradient vs central differences
+    x, y, h = 1.3, -0.7, 1e-6
+    gx, gy = s.gradient(np.array([x]), np.array([y]))
+    fx = (s.sag(x + h, y) - s.sag(x - h, y)) / (2 * h)
+    fy = (s.sag(x, y + h) - s.sag(x, y - h)) / (2 * h)
+    assert gx[0] == pytest.approx(fx, abs=1e-8)
+    assert gy[0] == pytest.approx(fy, abs=1e-8)
+    cm = s.curvature_matrix()
+    assert np.linalg.eigvalsh(cm) == pytest.approx(sorted([1 / 7.5, 1 / 8.2]))
+
+
+def test_toric_cornea_through_eye_refracts_per_meridian():
+    """A toric cornea makes the paraxial refraction differ between meridians by about the
+    corneal cylinder (Δ K = 337.5 (1/R1 − 1/R2) in keratometric dioptres)."""
+    eye = load_eye("navarro")
+    tor = eye.with_cornea(Biconic(7.60, 7.90, -0.26, -0.26, axis_deg=20.0))
+    info = tor.info(589.3)
+    m = info["refraction_meridians"]
+    dk = 376.0 * (1 / 7.60 - 1 / 7.90)  # anterior corneal cylinder with n = 1.376
+    assert m["max_D"] - m["min_D"] == pytest.approx(dk, rel=0.15)
+    assert m["min_axis_deg"] == pytest.approx(15.0, abs=15.0)
+
+
+def test_decentred_tilted_surface_roundtrip():
+    """A tilted, decentred plane in air changes nothing (same medium both sides)."""
+    sys_ = SequentialSystem((Interface(Plane(), 5.0, AIR, decenter_mm=(0.3, -0.2),
+                                       tilt_deg=(7.0, -4.0)),
+                             Interface(Plane(), 0.0, AIR, interaction="image")))
+    b = RayBundle.collimated(np.array([0.1, -1.0]), np.array([0.2, 0.4]), -1.0,
+                             field_deg=(2.0, 1.0))
+    out = sys_.trace(b)
+    np.testing.assert_allclose(out.dir, b.dir, atol=1e-15)
+    expected = b.pos + (5.0 - b.pos[2]) / b.dir[2] * b.dir
+    np.testing.assert_allclose(out.pos, expected, atol=1e-12)
+
+
+def test_wavelength_groups_trace_independently():
+    eye = load_eye("escudero-sanz", pupil_mm=3.0)
+    sys_ = eye.system(543.0)
+    x = np.array([1.0, 1.0])
+    mixed = RayBundle.collimated(x, 0 * x, -1.0, wavelength_nm=np.array([450.0, 650.0]))
+    out = sys_.trace(mixed)
+    for i, wl in enumerate((450.0, 650.0)):
+        single = sys_.trace(RayBundle.collimated(x[:1], 0 * x[:1], -1.0, wavelength_nm=wl))
+        np.testing.assert_allclose(out.pos[:, i], single.pos[:, 0], atol=1e-14)
+    assert out.pos[0, 0] != out.pos[0, 1]  # dispersion separates them

@@ -1,0 +1,88 @@
+"""The ``vrr`` command line.
+
+Each stage registers its own commands from ``vrr_clinic/<stage>/commands.py`` through a
+``register(app, bench)`` function; ``bench`` is the shared ``vrr bench …`` group. Command
+modules import heavy libraries inside the command functions, so ``vrr --help`` stays fast.
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+
+import typer
+
+from .errors import UserError
+
+app = typer.Typer(
+    name="vrr",
+    help="vrr-clinic: vision-realistic rendering for clinical optometry.",
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+    add_completion=False,
+)
+bench = typer.Typer(help="Benchmarks: run time against error.", no_args_is_help=True)
+app.add_typer(bench, name="bench")
+
+#: Stage command modules, registered in this order.
+COMMAND_MODULES = (
+    "vrr_clinic.optics.commands",
+    "vrr_clinic.topography.commands",
+    "vrr_clinic.vision.commands",
+    "vrr_clinic.render.commands",
+    "vrr_clinic.clinic.commands",
+    "vrr_clinic.benchcmd",
+)
+
+
+def _register_all() -> None:
+    for name in COMMAND_MODULES:
+        try:
+            mod = importlib.import_module(name)
+        except ModuleNotFoundError as exc:  # a stage not built yet
+            if exc.name == name:
+                continue
+            raise
+        mod.register(app, bench)
+
+
+_register_all()
+
+
+def _one_line(exc: BaseException) -> str:
+    return " ".join(str(exc).split()) or exc.__class__.__name__
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Entry point: run the app; bad input becomes one stderr line and exit status 2."""
+    try:  # typer >= 0.20 vendors click as typer._click
+        from typer._click import exceptions as cx
+    except ImportError:  # pragma: no cover
+        from click import exceptions as cx
+
+    try:
+        rv = app(args=argv, standalone_mode=False)
+    except UserError as exc:
+        sys.stderr.write(f"vrr: error: {_one_line(exc)}\n")
+        sys.exit(2)
+    except cx.NoArgsIsHelpError as exc:
+        # typer/click print the help; that is a request for help, not an error
+        if exc.ctx is not None:
+            sys.stdout.write(exc.ctx.get_help() + "\n")
+        sys.exit(0)
+    except cx.UsageError as exc:
+        sys.stderr.write(f"vrr: error: {_one_line(exc)}\n")
+        sys.exit(2)
+    except cx.Exit as exc:
+        sys.exit(exc.exit_code)
+    except cx.Abort:
+        sys.stderr.write("vrr: aborted\n")
+        sys.exit(130)
+    except (FileNotFoundError, IsADirectoryError, PermissionError) as exc:
+        sys.stderr.write(f"vrr: error: {_one_line(exc)}\n")
+        sys.exit(2)
+    sys.exit(rv if isinstance(rv, int) else 0)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    main()

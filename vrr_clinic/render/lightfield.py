@@ -1,0 +1,159 @@
+"""Two-plane (u, v, s, t) light fields: build from a scene, store as EXR slices, query.
+
+A light field holds the radiance of the lines through a grid of nodes on the (u, v) plane
+(nearer the eye, at ``uv_distance_m``) and the (s, t) plane (farther, ``st_distance_m``),
+both facing the viewer and centred on the axis. On disk: a directory with ``lightfield.toml``
+and one single-channel EXR per (u, v) node, ``view_IU_IV.exr``, whose pixels are the (s, t)
+nodes (row 0 = top, column 0 = the viewer's left; u and s grow to the viewer's right, v and t
+upward); radiance in cd/m^2. A captured light field (a camera array focused on a plane)
+stored this way is used exactly like a synthetic one. Queries interpolate quadrilinearly
+between the 16 surrounding nodes; a ray outside either plane's extent is a miss.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import UserError, atomic_write_text
+from .imageio import read_exr, write_exr
+
+FORMAT = "vrr-two-plane-light-field-1"
+
+
+@dataclass
+class LightField:
+    """Light field in the viewer frame: data[iu, iv, row, col] (row 0 = top = +t)."""
+
+    uv_distance_m: float
+    st_distance_m: float
+    uv_size_m: tuple[float, float]
+    st_size_m: tuple[float, float]
+    data: np.ndarray          # (nu, nv, nt, ns) float32, cd/m^2
+
+    @property
+    def shape(self) -> tuple[int, int, int, int]:
+        nu, nv, nt, ns = self.data.shape
+        return nu, nv, ns, nt
+
+    def packed(self):
+        """(meta, n, data) for :func:`vrr_clinic.render.lfkernel.lf_query` (optics frame)."""
+        nu, nv, nt, ns = self.data.shape
+        # optics x = -viewer x: reverse the u and s axes; rows run from +t down: reverse t
+        d = self.data[::-1, :, ::-1, ::-1]
+        hu, hv = self.uv_size_m[0] * 500.0, self.uv_size_m[1] * 500.0
+        hs, ht = self.st_size_m[0] * 500.0, self.st_size_m[1] * 500.0
+        meta = np.array([-self.uv_distance_m * 1000.0, -self.st_distance_m * 1000.0,
+                         -hu, hu, -hv, hv, -hs, hs, -ht, ht], dtype=np.float64)
+        n = np.array([nu, nv, ns, nt], dtype=np.int64)
+        return meta, n, np.ascontiguousarray(d, dtype=np.float32).ravel()
+
+    def query(self, origins_mm: np.ndarray, dirs: np.ndarray) -> np.ndarray:
+        """Radiance along rays (optics frame, (3, N)); -1 where a ray misses the planes."""
+        from .lfkernel import lf_query
+
+        meta, n, data = self.packed()
+        o = np.asarray(origins_mm, dtype=np.float64)
+        d = np.asarray(dirs, dtype=np.float64)
+        return np.array([lf_query(o[0, k], o[1, k], o[2, k], d[0, k], d[1, k], d[2, k],
+                                  meta, n, data) for k in range(o.shape[1])])
+
+    def node_rays(self):
+        """Origins on the uv plane and unit directions to the st nodes, optics frame, as
+        arrays shaped (3, nu, nv, nt, ns)."""
+        nu, nv, nt, ns = self.data.shape
+        u = _nodes(self.uv_size_m[0], nu)
+        v = _nodes(self.uv_size_m[1], nv)
+        s = _nodes(self.st_size_m[0], ns)
+        t = _nodes(self.st_size_m[1], nt)[::-1]          # row 0 = top
+        U, V, T, S = np.meshgrid(u, v, t, s, indexing="ij")
+        o = np.stack([-U * 1000.0, V * 1000.0, np.full(U.shape, -self.uv_distance_m * 1000.0)])
+        e = np.stack([-S * 1000.0, T * 1000.0, np.full(U.shape, -self.st_distance_m * 1000.0)])
+        d = e - o
+        d /= np.linalg.norm(d, axis=0)
+        return o, d
+
+
+def _nodes(size_m: float, n: int) -> np.ndarray:
+    if n == 1:
+        return np.zeros(1)
+    return np.linspace(-0.5 * size_m, 0.5 * size_m, n)
+
+
+def build_light_field(scene, *, uv_distance_m: float, st_distance_m: float,
+                      uv_size_m=(0.05, 0.05), st_size_m=(1.0, 1.0), n_uv=(9, 9),
+                      n_st=(256, 256)) -> LightField:
+    """Render a light field of ``scene`` by tracing one ray per (u, v, s, t) node: each
+    (u, v) node is a pinhole view through the (s, t) window."""
+    from .scene import radiance
+
+    if not (0 < uv_distance_m < st_distance_m):
+        raise UserError("light field needs 0 < uv_distance_m < st_distance_m")
+    nu, nv = (int(x) for x in n_uv)
+    ns, nt = (int(x) for x in n_st)
+    if min(nu, nv, ns, nt) < 1 or nu * nv * ns * nt > 2e8:
+        raise UserError("light field node counts must be >= 1 and at most 2e8 in total")
+    lf = LightField(float(uv_distance_m), float(st_distance_m),
+                    (float(uv_size_m[0]), float(uv_size_m[1])),
+                    (float(st_size_m[0]), float(st_size_m[1])),
+                    np.zeros((nu, nv, nt, ns), dtype=np.float32))
+    o, d = lf.node_rays()
+    L, _ = radiance(scene, o.reshape(3, -1), d.reshape(3, -1))
+    lf.data = L.reshape(nu, nv, nt, ns).astype(np.float32)
+    return lf
+
+
+def save_light_field(lf: LightField, directory: str | Path) -> Path:
+    """Write the EXR slices and ``lightfield.toml`` into ``directory``."""
+    out = Path(directory)
+    out.mkdir(parents=True, exist_ok=True)
+    nu, nv, nt, ns = lf.data.shape
+    for iu in range(nu):
+        for iv in range(nv):
+            write_exr(out / f"view_{iu:03d}_{iv:03d}.exr", lf.data[iu, iv])
+    text = (f'format = "{FORMAT}"\n'
+            f'units = "cd/m2"\n'
+            f"uv_distance_m = {lf.uv_distance_m!r}\n"
+            f"st_distance_m = {lf.st_distance_m!r}\n"
+            f"uv_size_m = [{lf.uv_size_m[0]!r}, {lf.uv_size_m[1]!r}]\n"
+            f"st_size_m = [{lf.st_size_m[0]!r}, {lf.st_size_m[1]!r}]\n"
+            f"n_uv = [{nu}, {nv}]\n"
+            f"n_st = [{ns}, {nt}]\n"
+            f'slices = "view_{{iu:03d}}_{{iv:03d}}.exr"\n')
+    atomic_write_text(out / "lightfield.toml", text)
+    return out
+
+
+def load_light_field(directory: str | Path) -> LightField:
+    """Read a light field directory written by :func:`save_light_field` (or by hand)."""
+    d = Path(directory)
+    meta_path = d / "lightfield.toml" if d.is_dir() else d
+    if not meta_path.is_file():
+        raise UserError(f"light field description not found: {meta_path}")
+    try:
+        m = tomllib.loads(meta_path.read_text(encoding="utf-8"))
+        nu, nv = (int(x) for x in m["n_uv"])
+        ns, nt = (int(x) for x in m["n_st"])
+        uvd, std = float(m["uv_distance_m"]), float(m["st_distance_m"])
+        uvs = tuple(float(x) for x in m["uv_size_m"])
+        sts = tuple(float(x) for x in m["st_size_m"])
+        pattern = str(m.get("slices", "view_{iu:03d}_{iv:03d}.exr"))
+    except (tomllib.TOMLDecodeError, KeyError, TypeError, ValueError) as exc:
+        raise UserError(f"light field description {meta_path} is invalid: {exc}") from None
+    if not (0 < uvd < std) or not all(math.isfinite(x) and x > 0 for x in uvs + sts):
+        raise UserError(f"light field {meta_path}: need 0 < uv_distance_m < st_distance_m "
+                        "and positive sizes")
+    data = np.zeros((nu, nv, nt, ns), dtype=np.float32)
+    base = meta_path.parent
+    for iu in range(nu):
+        for iv in range(nv):
+            img = read_exr(base / pattern.format(iu=iu, iv=iv))
+            if img.shape != (nt, ns):
+                raise UserError(f"light field slice ({iu}, {iv}) is {img.shape[1]}x"
+                                f"{img.shape[0]}, expected {ns}x{nt}")
+            data[iu, iv] = img
+    return LightField(uvd, std, uvs, sts, data)  # type: ignore[arg-type]

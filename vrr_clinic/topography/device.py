@@ -1,0 +1,413 @@
+"""Placido videokeratoscope device model: camera intrinsics plus the illuminated ring target.
+
+Frame (the architecture's convention, specialised to topography)
+-----------------------------------------------------------------
+* The corneal apex is at the origin; the apex plane is ``z = 0``.
+* **z** points along the optical axis *into the eye* (the direction light travels from the
+  Placido target to the cornea). The eye looks toward ``-z``; the camera and the Placido
+  target therefore sit at **negative z**.
+* **x** is to the examiner's right and **y** up, both *as seen in the image*.
+* Image pixels: ``x_px`` is the column, ``y_px`` the row (rows go *down*), pixel centres at
+  integer coordinates (OpenCV convention). So ``x_mm ∝ +(x_px - cx_px)`` and
+  ``y_mm ∝ -(y_px - cy_px)``.
+* Azimuths (``azimuth_rad``) are counterclockwise from +x as seen in the image (TABO-like).
+
+The camera is a pinhole (no distortion) whose centre of projection (entrance pupil) lies on
+the optical axis at ``z = camera.z_mm = -working_distance_mm`` and which looks along +z
+through the central hole of the Placido cone.
+
+The Placido target is a surface of revolution about the optical axis: a polyline *profile*
+of ``(radius_mm, z_mm)`` points from its inner (camera) end to its outer (eye) end; each
+profile segment is a cone frustum. Ring **edges** (the boundaries between bright and dark
+bands, the features a detector localises) are circles on that surface, listed from the
+innermost outward, each with a polarity: ``+1`` = dark -> bright going outward (away from
+the axis along the profile, which is also outward in the image), ``-1`` = bright -> dark.
+Polarities alternate. Everything before the first edge (the camera hole side) and after the
+last edge has the brightness implied by the neighbouring edge's polarity.
+
+Stable API (used by the reconstruction stage — keep these signatures):
+
+* :class:`Device`, :class:`Camera`, :class:`Placido` (frozen dataclasses)
+* :func:`load_device` ``(name_or_path) -> Device``
+* :func:`pixel_to_ray` ``(device, x_px, y_px) -> (origin (3,N) mm, direction (3,N) unit)``
+* :func:`project_points` ``(device, points_mm (3,N)) -> (x_px (N,), y_px (N,))``
+* :func:`edge_point_3d` ``(device, ring_index, azimuth_rad) -> (3,N) mm``
+* ``Device.edge_radius_mm``, ``Device.edge_z_mm``, ``Device.edge_polarity`` (arrays),
+  ``Device.n_edges``, ``Device.scaled(width_px)`` (same optics on a resized image).
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field, replace
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import UserError
+
+__all__ = [
+    "Camera",
+    "Placido",
+    "Device",
+    "load_device",
+    "device_names",
+    "pixel_to_ray",
+    "project_points",
+    "edge_point_3d",
+    "DARK_TO_BRIGHT",
+    "BRIGHT_TO_DARK",
+]
+
+DARK_TO_BRIGHT = 1
+BRIGHT_TO_DARK = -1
+_POLARITY_NAMES = {"dark_to_bright": DARK_TO_BRIGHT, "bright_to_dark": BRIGHT_TO_DARK}
+
+
+@dataclass(frozen=True)
+class Camera:
+    """Pinhole camera on the optical axis looking along +z.
+
+    ``focal_x_px``/``focal_y_px``: focal length in pixels; ``cx_px``/``cy_px``: principal
+    point (pixel coordinates, centres at integers); ``z_mm``: centre of projection on the
+    axis (negative: in front of the eye).
+    """
+
+    width_px: int
+    height_px: int
+    focal_x_px: float
+    focal_y_px: float
+    cx_px: float
+    cy_px: float
+    z_mm: float
+
+    @property
+    def focal_px(self) -> float:
+        """Mean focal length in pixels."""
+        return 0.5 * (self.focal_x_px + self.focal_y_px)
+
+
+@dataclass(frozen=True)
+class Placido:
+    """The ring target: a surface of revolution with ring edges on it.
+
+    ``profile_r_mm``/``profile_z_mm``: the generating polyline from the inner end to the
+    outer end. ``edge_r_mm``/``edge_z_mm``: edge circles (on the profile), inner -> outer.
+    ``edge_polarity``: +1 dark->bright outward, -1 bright->dark. ``dark_level`` and
+    ``bright_level``: relative radiance of the bands (bright = 1 by convention).
+    ``edge_s_mm``: arc length of each edge along the profile (computed).
+    """
+
+    profile_r_mm: tuple[float, ...]
+    profile_z_mm: tuple[float, ...]
+    edge_r_mm: tuple[float, ...]
+    edge_z_mm: tuple[float, ...]
+    edge_polarity: tuple[int, ...]
+    dark_level: float = 0.04
+    bright_level: float = 1.0
+    edge_s_mm: tuple[float, ...] = field(default=())
+
+    def profile_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(r, z, cumulative arc length s) of the profile vertices, float64."""
+        r = np.asarray(self.profile_r_mm, dtype=np.float64)
+        z = np.asarray(self.profile_z_mm, dtype=np.float64)
+        s = np.concatenate([[0.0], np.cumsum(np.hypot(np.diff(r), np.diff(z)))])
+        return r, z, s
+
+
+@dataclass(frozen=True)
+class Device:
+    """A Placido topographer: camera + ring target + nominal working distance.
+
+    ``working_distance_mm``: corneal apex to the camera's centre of projection along the
+    axis (so ``camera.z_mm == -working_distance_mm``). ``reference_radius_mm`` is the
+    sphere used to design/describe the device (edge coverage on that sphere).
+    """
+
+    name: str
+    description: str
+    camera: Camera
+    placido: Placido
+    working_distance_mm: float
+    reference_radius_mm: float = 7.8
+    source: str = ""
+
+    # --- convenient arrays -------------------------------------------------------------
+    @property
+    def n_edges(self) -> int:
+        return len(self.placido.edge_r_mm)
+
+    @property
+    def edge_radius_mm(self) -> np.ndarray:
+        return np.asarray(self.placido.edge_r_mm, dtype=np.float64)
+
+    @property
+    def edge_z_mm(self) -> np.ndarray:
+        return np.asarray(self.placido.edge_z_mm, dtype=np.float64)
+
+    @property
+    def edge_polarity(self) -> np.ndarray:
+        return np.asarray(self.placido.edge_polarity, dtype=np.int64)
+
+    @property
+    def edge_s_mm(self) -> np.ndarray:
+        return np.asarray(self.placido.edge_s_mm, dtype=np.float64)
+
+    @property
+    def cone_front_distance_mm(self) -> float:
+        """Distance from the apex plane to the nearest point of the target (its outer end)."""
+        return float(-max(self.placido.profile_z_mm))
+
+    def scaled(self, width_px: int, height_px: int | None = None) -> Device:
+        """The same optics imaged onto a resized sensor (focal length and principal point
+        scale with the image width; the aspect ratio is kept unless ``height_px`` is given).
+        """
+        width_px = int(width_px)
+        if width_px < 16:
+            raise UserError(f"image size must be at least 16 px, got {width_px}")
+        k = width_px / self.camera.width_px
+        if height_px is None:
+            height_px = max(16, int(round(self.camera.height_px * k)))
+        ky = height_px / self.camera.height_px
+        cam = self.camera
+        new = replace(
+            cam,
+            width_px=width_px,
+            height_px=int(height_px),
+            focal_x_px=cam.focal_x_px * k,
+            focal_y_px=cam.focal_y_px * ky,
+            cx_px=(cam.cx_px + 0.5) * k - 0.5,
+            cy_px=(cam.cy_px + 0.5) * ky - 0.5,
+        )
+        return replace(self, camera=new)
+
+
+# --------------------------------------------------------------------------------------
+# Geometry
+# --------------------------------------------------------------------------------------
+
+def pixel_to_ray(device: Device, x_px, y_px) -> tuple[np.ndarray, np.ndarray]:
+    """Camera rays through pixel coordinates.
+
+    ``x_px`` (column) and ``y_px`` (row) are arrays of any matching shape (flattened, N
+    values). Returns ``origin`` (3, N) — the camera centre ``(0, 0, camera.z_mm)`` — and
+    ``direction`` (3, N), unit vectors with positive z (toward the eye).
+    """
+    cam = device.camera
+    x = np.asarray(x_px, dtype=np.float64).ravel()
+    y = np.asarray(y_px, dtype=np.float64).ravel()
+    if x.shape != y.shape:
+        raise ValueError("x_px and y_px must have the same number of elements")
+    d = np.empty((3, x.size))
+    d[0] = (x - cam.cx_px) / cam.focal_x_px
+    d[1] = -(y - cam.cy_px) / cam.focal_y_px
+    d[2] = 1.0
+    d /= np.sqrt((d * d).sum(axis=0))
+    o = np.zeros((3, x.size))
+    o[2] = cam.z_mm
+    return o, d
+
+
+def project_points(device: Device, points_mm) -> tuple[np.ndarray, np.ndarray]:
+    """Pinhole projection of world points (3, N) in mm to pixel coordinates (x_px, y_px).
+
+    Points must lie in front of the camera (z > camera.z_mm); others give NaN.
+    """
+    cam = device.camera
+    p = np.asarray(points_mm, dtype=np.float64).reshape(3, -1)
+    dz = p[2] - cam.z_mm
+    with np.errstate(divide="ignore", invalid="ignore"):
+        u = np.where(dz > 0, cam.cx_px + cam.focal_x_px * p[0] / dz, np.nan)
+        v = np.where(dz > 0, cam.cy_px - cam.focal_y_px * p[1] / dz, np.nan)
+    return u, v
+
+
+def edge_point_3d(device: Device, ring_index, azimuth_rad) -> np.ndarray:
+    """World points (3, N) on ring edge circle(s) at the given azimuth(s).
+
+    ``ring_index`` (int or int array, 0 = innermost edge) and ``azimuth_rad`` (float or
+    array, counterclockwise from +x as seen in the image) broadcast against each other.
+    """
+    k = np.asarray(ring_index)
+    a = np.asarray(azimuth_rad, dtype=np.float64)
+    k, a = np.broadcast_arrays(k, a)
+    k = k.ravel().astype(np.int64)
+    a = a.ravel()
+    if k.size and (k.min() < 0 or k.max() >= device.n_edges):
+        raise IndexError(f"ring_index out of range 0..{device.n_edges - 1}")
+    r = device.edge_radius_mm[k]
+    out = np.empty((3, k.size))
+    out[0] = r * np.cos(a)
+    out[1] = r * np.sin(a)
+    out[2] = device.edge_z_mm[k]
+    return out
+
+
+def _arc_length_on_profile(pr, pz, ps, r, z) -> tuple[float, float]:
+    """(distance, arc length) of the profile point closest to (r, z)."""
+    best = (math.inf, 0.0)
+    for i in range(len(pr) - 1):
+        dr, dz = pr[i + 1] - pr[i], pz[i + 1] - pz[i]
+        L2 = dr * dr + dz * dz
+        t = 0.0 if L2 == 0 else ((r - pr[i]) * dr + (z - pz[i]) * dz) / L2
+        t = min(1.0, max(0.0, t))
+        d = math.hypot(pr[i] + t * dr - r, pz[i] + t * dz - z)
+        if d < best[0]:
+            best = (d, ps[i] + t * (ps[i + 1] - ps[i]))
+    return best[0], best[1]
+
+
+# --------------------------------------------------------------------------------------
+# Loading
+# --------------------------------------------------------------------------------------
+
+def device_names() -> list[str]:
+    """Names of the bundled devices (``vrr_clinic/topography/data/devices/*.toml``)."""
+    root = resources.files("vrr_clinic.topography") / "data" / "devices"
+    return sorted(p.name[:-5] for p in root.iterdir() if p.name.endswith(".toml"))
+
+
+def _num(tbl: dict, key: str, what: str, default=None) -> float:
+    if key not in tbl:
+        if default is None:
+            raise UserError(f"device file: missing {what}.{key}")
+        return default
+    v = tbl[key]
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+        raise UserError(f"device file: {what}.{key} must be a finite number, got {v!r}")
+    return float(v)
+
+
+def _parse_device(data: dict, origin: str) -> Device:
+    dev = data.get("device", {})
+    cam_t = data.get("camera")
+    pl_t = data.get("placido")
+    if cam_t is None or pl_t is None:
+        raise UserError(f"device file {origin}: needs [camera] and [placido] tables")
+    wd = _num(dev, "working_distance_mm", "device")
+    if wd <= 0:
+        raise UserError("device file: device.working_distance_mm must be > 0")
+    w = int(_num(cam_t, "width_px", "camera"))
+    h = int(_num(cam_t, "height_px", "camera"))
+    if w < 16 or h < 16:
+        raise UserError("device file: camera image must be at least 16 x 16 px")
+    if "focal_px" in cam_t:
+        fx = fy = _num(cam_t, "focal_px", "camera")
+    elif "focal_length_mm" in cam_t:
+        f_mm = _num(cam_t, "focal_length_mm", "camera")
+        sw = _num(cam_t, "sensor_width_mm", "camera")
+        sh = _num(cam_t, "sensor_height_mm", "camera", default=sw * h / w)
+        fx, fy = f_mm * w / sw, f_mm * h / sh
+    else:
+        fx = _num(cam_t, "focal_x_px", "camera")
+        fy = _num(cam_t, "focal_y_px", "camera")
+    if fx <= 0 or fy <= 0:
+        raise UserError("device file: camera focal length must be > 0")
+    cx = _num(cam_t, "cx_px", "camera", default=(w - 1) / 2.0)
+    cy = _num(cam_t, "cy_px", "camera", default=(h - 1) / 2.0)
+    camera = Camera(w, h, fx, fy, cx, cy, -wd)
+
+    zoff = _num(pl_t, "z_offset_mm", "placido", default=0.0)
+    prof = pl_t.get("profile_mm")
+    if not isinstance(prof, list) or len(prof) < 2:
+        raise UserError("device file: placido.profile_mm needs at least two [radius, z] points")
+    try:
+        pr = [float(p[0]) for p in prof]
+        pz = [float(p[1]) + zoff for p in prof]
+    except (TypeError, ValueError, IndexError):
+        raise UserError("device file: placido.profile_mm must be a list of [radius_mm, z_mm]") from None
+    if any(not math.isfinite(v) for v in pr + pz) or min(pr) < 0:
+        raise UserError("device file: placido.profile_mm has a negative or non-finite value")
+
+    edges_r: list[float] = []
+    edges_z: list[float] = []
+    pols: list[int] = []
+    if "edges_mm" in pl_t:
+        first = pl_t.get("first_polarity", "dark_to_bright")
+        if first not in _POLARITY_NAMES:
+            raise UserError(f"device file: placido.first_polarity must be one of {list(_POLARITY_NAMES)}")
+        p0 = _POLARITY_NAMES[first]
+        for i, e in enumerate(pl_t["edges_mm"]):
+            try:
+                edges_r.append(float(e[0]))
+                edges_z.append(float(e[1]) + zoff)
+            except (TypeError, ValueError, IndexError):
+                raise UserError("device file: placido.edges_mm must be a list of [radius_mm, z_mm]") from None
+            pols.append(p0 if i % 2 == 0 else -p0)
+    for e in pl_t.get("edge", []):
+        edges_r.append(_num(e, "radius_mm", "placido.edge"))
+        edges_z.append(_num(e, "z_mm", "placido.edge") + zoff)
+        pol = e.get("polarity", "dark_to_bright")
+        if pol not in _POLARITY_NAMES:
+            raise UserError(f"device file: edge polarity must be one of {list(_POLARITY_NAMES)}")
+        pols.append(_POLARITY_NAMES[pol])
+    if len(edges_r) < 2:
+        raise UserError("device file: the Placido target needs at least two ring edges")
+    if any(pols[i] == pols[i + 1] for i in range(len(pols) - 1)):
+        raise UserError("device file: ring edge polarities must alternate")
+
+    ps = [0.0]
+    for i in range(len(pr) - 1):
+        ps.append(ps[-1] + math.hypot(pr[i + 1] - pr[i], pz[i + 1] - pz[i]))
+    s_edges = []
+    for r, z in zip(edges_r, edges_z, strict=True):
+        d, s = _arc_length_on_profile(pr, pz, ps, r, z)
+        if d > 0.05:
+            raise UserError(f"device file: ring edge ({r}, {z}) mm is {d:.2f} mm off the target profile")
+        s_edges.append(s)
+    if any(s_edges[i + 1] <= s_edges[i] for i in range(len(s_edges) - 1)):
+        raise UserError("device file: ring edges must be listed from the innermost outward")
+    placido = Placido(
+        profile_r_mm=tuple(pr),
+        profile_z_mm=tuple(pz),
+        edge_r_mm=tuple(edges_r),
+        edge_z_mm=tuple(edges_z),
+        edge_polarity=tuple(pols),
+        dark_level=_num(pl_t, "dark_level", "placido", default=0.04),
+        bright_level=_num(pl_t, "bright_level", "placido", default=1.0),
+        edge_s_mm=tuple(s_edges),
+    )
+    if max(pz) >= 0:
+        raise UserError("device file: the Placido target must lie in front of the eye (z < 0)")
+    return Device(
+        name=str(dev.get("name", origin)),
+        description=str(dev.get("description", "")),
+        camera=camera,
+        placido=placido,
+        working_distance_mm=wd,
+        reference_radius_mm=_num(dev, "reference_radius_mm", "device", default=7.8),
+        source=str(dev.get("source", "")),
+    )
+
+
+def load_device(name_or_path: str | Path | Device | None = None) -> Device:
+    """Load a bundled device by name (``"default"``, ``"smartkc"``) or a device TOML file.
+
+    ``None`` means ``"default"``; a :class:`Device` is returned unchanged. Raises
+    :class:`~vrr_clinic.errors.UserError` for unknown names or malformed files.
+    """
+    if isinstance(name_or_path, Device):
+        return name_or_path
+    if name_or_path is None:
+        name_or_path = "default"
+    text = None
+    origin = str(name_or_path)
+    p = Path(name_or_path)
+    if p.suffix == ".toml" or p.exists():
+        if not p.is_file():
+            raise UserError(f"device file not found: {p}")
+        text = p.read_text(encoding="utf-8")
+    else:
+        res = resources.files("vrr_clinic.topography") / "data" / "devices" / f"{name_or_path}.toml"
+        if not res.is_file():
+            raise UserError(
+                f"unknown device {name_or_path!r}; bundled: {', '.join(device_names())} (or a .toml path)"
+            )
+        text = res.read_text(encoding="utf-8")
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise UserError(f"device file {origin} is not valid TOML: {exc}") from None
+    return _parse_device(data, origin)

@@ -1,0 +1,157 @@
+"""Corneal numbers from a height field: apex radius and Q, keratoconus indices, classification.
+
+Definitions (``../shared/reference/clinical.md`` section 1; Rabinowitz & McDonnell 1989,
+Rabinowitz & Rasheed 1999), all on the axial power map (337.5 / R_ax):
+
+* central K: mean axial power over the rings of diameter 2, 3 and 4 mm (all semi-meridians);
+* I-S: mean of 5 inferior points (210, 240, 270, 300, 330 deg) minus 5 superior points
+  (30 ... 150 deg), 3 mm from the apex;
+* SRAX: 180 deg minus the angle between the steepest superior and the steepest inferior
+  semi-meridian on the 3 mm zone ring (r = 1.5 mm): 0 for a straight bowtie, 0-180 deg;
+* KISA% = K x (I-S) x AST x SRAX x 100/300 with K = central K and AST = Sim-K cylinder;
+* classification: "keratoconus" if KISA% >= 100 or I-S > 1.8 D or (central K > 48.7 D and
+  I-S > 1.4 D); "suspect" if any of central K > 47.2 D, I-S > 1.4 D, SRAX > 21 deg,
+  KISA% >= 60; otherwise "normal".
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .maps import axial_power, simk
+
+CUTOFFS = {
+    "central_k_D": (47.2, 48.7),
+    "i_s_D": (1.4, 1.8),
+    "srax_deg": (21.0, None),
+    "kisa_pct": (60.0, 100.0),
+}
+
+
+def fit_conic(surface=None, *, x=None, y=None, z=None, zone_mm: float = 8.0,
+              n_r: int = 16, n_theta: int = 48) -> dict:
+    """Rotationally symmetric conic z = c r^2/(1 + sqrt(1 - (1+Q) c^2 r^2)) + piston + tilt,
+    fitted by least squares to the sag over the zone (diameter ``zone_mm``).
+
+    Either a surface (sampled on a polar grid, area-weighted) or scattered points x, y, z.
+    Returns apex radius (mm), Q and the RMS residual (um)."""
+    from scipy.optimize import least_squares
+
+    if surface is not None:
+        rmax = zone_mm / 2
+        rr = (np.arange(n_r) + 0.5) / n_r * rmax
+        tt = np.arange(n_theta) * 2 * np.pi / n_theta
+        R_, T_ = np.meshgrid(rr, tt)
+        x = (R_ * np.cos(T_)).ravel()
+        y = (R_ * np.sin(T_)).ravel()
+        z = surface.sag(x, y).ravel()
+        w = np.sqrt(R_.ravel() / rmax)  # sqrt of the area weight
+    else:
+        x, y, z = (np.asarray(a, float).ravel() for a in (x, y, z))
+        sel = np.hypot(x, y) <= zone_mm / 2
+        x, y, z = x[sel], y[sel], z[sel]
+        w = np.ones_like(x)
+    ok = np.isfinite(z)
+    x, y, z, w = x[ok], y[ok], z[ok], w[ok]
+    if x.size < 5:
+        return {"apex_radius_mm": np.nan, "asphericity_Q": np.nan, "rms_um": np.nan}
+    r2 = x * x + y * y
+    # algebraic start: r^2 = 2 R z - (1+Q) z^2
+    A = np.stack([2 * z, -z * z], axis=1)
+    (R0, p0), *_ = np.linalg.lstsq(A, r2, rcond=None)
+    R0 = float(R0) if np.isfinite(R0) and R0 > 1 else 7.8
+    Q0 = float(p0 - 1) if np.isfinite(p0) else 0.0
+
+    def model(p):
+        R, Q, z0, tx, ty = p
+        c = 1 / R
+        arg = np.maximum(1 - (1 + Q) * c * c * r2, 1e-12)
+        return c * r2 / (1 + np.sqrt(arg)) + z0 + tx * x + ty * y
+
+    def res(p):
+        return w * (model(p) - z)
+
+    # piston and tilt are free (a cone moves the apex off the device axis); the conic fit can
+    # have several local minima on irregular corneas, so start from the best of the algebraic
+    # solution and a coarse grid over Q (other parameters fitted for each)
+    starts = [np.array([R0, Q0, 0.0, 0.0, 0.0])]
+    for qg in np.arange(-1.5, 1.51, 0.5):
+        o = least_squares(lambda p: res([p[0], qg, p[1], p[2], p[3]]), [R0, 0, 0, 0],
+                          method="lm", max_nfev=200)
+        starts.append(np.array([o.x[0], qg, o.x[1], o.x[2], o.x[3]]))
+    best = None
+    for st in sorted(starts, key=lambda p: float(np.sum(res(p) ** 2)))[:3]:
+        o = least_squares(res, st, method="lm")
+        if best is None or o.cost < best.cost:
+            best = o
+    out = best
+    R, Q = out.x[:2]
+    return {"apex_radius_mm": float(R), "asphericity_Q": float(Q),
+            "rms_um": float(np.sqrt(np.mean((out.fun / w) ** 2)) * 1000)}
+
+
+def central_k(surface, n_theta: int = 256) -> float:
+    t = np.arange(n_theta) * 2 * np.pi / n_theta
+    vals = [axial_power(surface, r * np.cos(t), r * np.sin(t)) for r in (1.0, 1.5, 2.0)]
+    return float(np.nanmean(np.concatenate(vals)))
+
+
+def i_minus_s(surface, r_mm: float = 3.0) -> float:
+    inf = np.deg2rad([210, 240, 270, 300, 330])
+    sup = np.deg2rad([30, 60, 90, 120, 150])
+    pi = axial_power(surface, r_mm * np.cos(inf), r_mm * np.sin(inf))
+    ps = axial_power(surface, r_mm * np.cos(sup), r_mm * np.sin(sup))
+    return float(np.nanmean(pi) - np.nanmean(ps))
+
+
+def srax(surface, r_mm: float = 1.5, step_deg: float = 1.0) -> float:
+    t = np.arange(0, 360, step_deg)
+    p = axial_power(surface, r_mm * np.cos(np.deg2rad(t)), r_mm * np.sin(np.deg2rad(t)))
+    sup = t < 180
+    if not np.any(np.isfinite(p[sup])) or not np.any(np.isfinite(p[~sup])):
+        return float("nan")
+    ts = t[sup][np.nanargmax(p[sup])]
+    ti = t[~sup][np.nanargmax(p[~sup])]
+    ang = abs(ti - ts) % 360
+    ang = min(ang, 360 - ang)  # angle between the two semi-meridians, 0-180
+    return float(180.0 - ang)
+
+
+def kisa(central_k_D: float, i_s_D: float, ast_D: float, srax_deg: float) -> float:
+    return float(central_k_D * i_s_D * ast_D * srax_deg * 100.0 / 300.0)
+
+
+def classify(central_k_D: float, i_s_D: float, srax_deg: float, kisa_pct: float) -> str:
+    def gt(v, t):
+        return bool(np.isfinite(v) and v > t)
+
+    if (np.isfinite(kisa_pct) and kisa_pct >= 100) or gt(i_s_D, 1.8) or (
+            gt(central_k_D, 48.7) and gt(i_s_D, 1.4)):
+        return "keratoconus"
+    if gt(central_k_D, 47.2) or gt(i_s_D, 1.4) or gt(srax_deg, 21.0) or (
+            np.isfinite(kisa_pct) and kisa_pct >= 60):
+        return "suspect"
+    return "normal"
+
+
+def summarize(surface, conic_zone_mm: float = 8.0) -> dict:
+    """The issue's result keys (without run-time bookkeeping) for any height field."""
+    sk = simk(surface, 3.0)
+    sk5 = simk(surface, 5.0)
+    sk7 = simk(surface, 7.0)
+    cf = fit_conic(surface, zone_mm=conic_zone_mm)
+    ck = central_k(surface)
+    i_s = i_minus_s(surface)
+    sr = srax(surface)
+    ks = kisa(ck, i_s, sk["cyl_D"], sr)
+    keys = ("k1_D", "k1_axis_deg", "k2_D", "k2_axis_deg", "cyl_D")
+    return {
+        "simk": {k: sk[k] for k in keys},
+        "simk_5mm": {k: sk5[k] for k in keys},
+        "simk_7mm": {k: sk7[k] for k in keys},
+        "apex_radius_mm": cf["apex_radius_mm"],
+        "asphericity_Q": cf["asphericity_Q"],
+        "conic_zone_mm": conic_zone_mm,
+        "indices": {"central_k_D": ck, "i_s_D": i_s, "srax_deg": sr, "kisa_pct": ks},
+        "classification": classify(ck, i_s, sr, ks),
+    }

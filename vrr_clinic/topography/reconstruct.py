@@ -1,0 +1,380 @@
+"""Corneal reconstruction from Placido ring edges by spline fitting of surface normals.
+
+Method (Halstead, Barsky, Klein & Mandell, SIGGRAPH 1996), in the device frame of
+:mod:`vrr_clinic.topography.device` (apex plane z = 0, z into the eye, camera at z < 0):
+
+1. every detected edge point gives a camera ray (pixel -> ray through the centre of projection);
+2. with the current surface estimate, the ray is intersected with the surface -> point P;
+3. the camera ray is reflected at P with the current normal; where the reflected ray reaches
+   the plane of its (known) ring edge circle fixes the azimuth of the ring point Q on that
+   circle -- no meridional assumption, so skew rays are handled (Klein 1997);
+4. the law of reflection then gives the *measured* normal at P: the bisector of the
+   reversed camera ray and the unit vector from P to Q, i.e. measured slopes (z_x, z_y);
+5. a uniform tensor-product cubic B-spline residual over a base conic is fitted to those
+   slopes (plus z(0, 0) = 0, the apex on the working plane) by penalised least squares; the
+   penalty is the discrete thin-plate energy, its weight chosen by generalised
+   cross-validation (GCV) at each level;
+6. steps 2-5 repeat until the points and the surface stop moving (max change < ``tol_mm``),
+   coarse to fine: base conic, then knot spacings ``knots_mm`` (e.g. 1.2 -> 0.6 mm).
+
+Robustness: points whose slope residual exceeds ``reject_sigma`` robust standard deviations
+(MAD) are dropped (wrong ring numbers, lashes).
+
+Error estimate: ``fit_rms_um`` is the RMS over the central 8 mm of the propagated elevation
+standard deviation of the linear-Gaussian model at the converged solution (noise scale
+estimated from the slope residuals, the GCV weight, the Bayesian covariance
+sigma^2 (A'WA + lambda P)^{-1}); ``slope_rms_mrad`` is the RMS slope residual.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.linalg as sla
+import scipy.sparse as sp
+
+from .reconstruct_bspline import (
+    GCVSystem,
+    SplineHeight,
+    conic_dsag_dr2,
+    normal_equations,
+    second_difference_penalty,
+    spline_grid,
+    tensor_design,
+)
+
+
+@dataclass
+class EdgeData:
+    """Detected ring-edge points: pixel position, ring (edge) index, 1-sigma error in px."""
+
+    x_px: np.ndarray
+    y_px: np.ndarray
+    ring: np.ndarray
+    sigma_px: np.ndarray | None = None
+
+    def __post_init__(self):
+        self.x_px = np.asarray(self.x_px, float).ravel()
+        self.y_px = np.asarray(self.y_px, float).ravel()
+        self.ring = np.asarray(self.ring, np.int64).ravel()
+        if self.sigma_px is None:
+            self.sigma_px = np.full(self.x_px.size, 0.2)
+        self.sigma_px = np.maximum(np.asarray(self.sigma_px, float).ravel(), 1e-3)
+        ok = np.isfinite(self.x_px) & np.isfinite(self.y_px) & (self.ring >= 0)
+        if not np.all(ok):
+            self.x_px, self.y_px = self.x_px[ok], self.y_px[ok]
+            self.ring, self.sigma_px = self.ring[ok], self.sigma_px[ok]
+
+    @property
+    def n(self) -> int:
+        return self.x_px.size
+
+
+@dataclass
+class Reconstruction:
+    surface: SplineHeight
+    info: dict = field(default_factory=dict)
+
+
+# --------------------------------------------------------------------------------------------
+# geometry
+# --------------------------------------------------------------------------------------------
+def sag_grad(surface, x, y):
+    if hasattr(surface, "sag_gradient"):
+        return surface.sag_gradient(x, y)
+    z = surface.sag(x, y)
+    gx, gy = surface.gradient(x, y)
+    return z, gx, gy
+
+
+def intersect_rays(surface, o: np.ndarray, d: np.ndarray, iters: int = 30, tol: float = 1e-11
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """First intersection of rays o + t d with the height field z = sag(x, y) (Newton from the
+    apex plane). Returns points (3, N) and a convergence mask."""
+    t = -o[2] / d[2]
+    ok = np.ones(t.size, bool)
+    for _ in range(iters):
+        p = o + t * d
+        z, gx, gy = sag_grad(surface, p[0], p[1])
+        f = p[2] - z
+        fp = d[2] - gx * d[0] - gy * d[1]
+        dt = -f / fp
+        dt = np.where(np.isfinite(dt), np.clip(dt, -2.0, 2.0), 0.0)
+        t = t + dt
+        if np.nanmax(np.abs(dt)) < tol:
+            break
+    p = o + t * d
+    z, gx, gy = sag_grad(surface, p[0], p[1])
+    ok = np.isfinite(z) & (np.abs(p[2] - z) < 1e-7)
+    return p, ok
+
+
+def unit_normal(gx, gy) -> np.ndarray:
+    n = np.stack([gx, gy, -np.ones_like(gx)])
+    return n / np.linalg.norm(n, axis=0)
+
+
+def _bisector_slopes(P, d, phi, ring_r, ring_z):
+    Q = np.stack([ring_r * np.cos(phi), ring_r * np.sin(phi), np.broadcast_to(ring_z, phi.shape)])
+    v = Q - P
+    v /= np.linalg.norm(v, axis=0)
+    m = v - d
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return -m[0] / m[2], -m[1] / m[2]
+
+
+def measured_slopes(P, d, n, ring_r, ring_z):
+    """Slopes (z_x, z_y) implied by the law of reflection at P for the camera direction d and
+    the ring circle (radius ring_r at z = ring_z), and the unit direction u (in slope space)
+    along which they are actually measured.
+
+    The ring point's azimuth phi comes from the current normal n's reflected ray (skew rays).
+    Any point of the ring circle is a valid source, so the reflection only fixes the slope
+    component u perpendicular to d(slopes)/d(phi); the other component comes from the
+    integrability of the height field (the spline), not from the data.
+    """
+    dn = np.sum(d * n, axis=0)
+    r = d - 2 * dn * n
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s = (ring_z - P[2]) / r[2]
+    H = P + s * r
+    phi = np.arctan2(H[1], H[0])
+    sx, sy = _bisector_slopes(P, d, phi, ring_r, ring_z)
+    eps = 1e-4
+    tx, ty = _bisector_slopes(P, d, phi + eps, ring_r, ring_z)
+    tx, ty = tx - sx, ty - sy
+    tn = np.hypot(tx, ty)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ux, uy = -ty / tn, tx / tn
+    # orient u outward (along +rho) for readability of residual signs
+    flip = (ux * P[0] + uy * P[1]) < 0
+    ux = np.where(flip, -ux, ux)
+    uy = np.where(flip, -uy, uy)
+    return sx, sy, phi, ux, uy
+
+
+# --------------------------------------------------------------------------------------------
+# base conic from slopes
+# --------------------------------------------------------------------------------------------
+def _fit_base_conic(x, y, sx, sy, ux, uy, w, R0, Q0, fit_q=True):
+    from scipy.optimize import least_squares
+
+    r2 = x * x + y * y
+    sw = np.sqrt(w)
+    target = ux * sx + uy * sy
+
+    def res(p):
+        R, Q = (p[0], p[1]) if fit_q else (p[0], Q0)
+        d = conic_dsag_dr2(r2, R, Q)
+        return sw * (2 * (ux * x + uy * y) * d - target)
+
+    p0 = [R0, Q0] if fit_q else [R0]
+    out = least_squares(res, p0, method="trf", x_scale=[1.0, 0.1][:len(p0)])
+    return (float(out.x[0]), float(out.x[1]) if fit_q else Q0)
+
+
+# --------------------------------------------------------------------------------------------
+# the reconstruction
+# --------------------------------------------------------------------------------------------
+def reconstruct(device, edges: EdgeData, *, knots_mm: tuple[float, ...] = (1.2, 0.6),
+                max_iter: int = 12, tol_mm: float = 2e-6, lam: float | None = None,
+                reject_sigma: float = 5.0, r_start_mm: float | None = None,
+                zone_sectors: int = 64, debug: bool = False) -> Reconstruction:
+    """Fit the corneal surface (base conic + B-spline residual) to detected ring edges.
+
+    ``knots_mm``: knot spacings coarse -> fine (the quality knob). ``lam``: fixed penalty
+    weight (default: GCV at each level).
+    """
+    from .device import pixel_to_ray
+
+    t0 = time.perf_counter()
+    if edges.n < 20:
+        from vrr_clinic.errors import UserError
+
+        raise UserError(f"too few ring-edge points to reconstruct a cornea ({edges.n})")
+    if edges.ring.max() >= device.n_edges:
+        from vrr_clinic.errors import UserError
+
+        raise UserError(f"ring index {edges.ring.max()} exceeds the device's "
+                        f"{device.n_edges} edges")
+    o, d = pixel_to_ray(device, edges.x_px, edges.y_px)
+    ring_r = device.edge_radius_mm[edges.ring]
+    ring_z = device.edge_z_mm[edges.ring]
+    # relative slope weights ~ 1/sigma_px^2; GCV takes care of the absolute noise scale
+    w_all = 1.0 / edges.sigma_px**2
+    keep = np.ones(edges.n, bool)
+    R = r_start_mm or float(getattr(device, "reference_radius_mm", 7.8))
+    Q = 0.0
+    history = []
+
+    # ---- level 0: base conic (sphere first, then conic), iterated with the intersections
+    surf = SplineHeight(R, Q, -1.0, -1.0, 1.0, np.zeros((4, 4)))
+    for it in range(12):
+        P, ok = intersect_rays(surf, o, d)
+        z, gx, gy = sag_grad(surf, P[0], P[1])
+        sx, sy, _, ux, uy = measured_slopes(P, d, unit_normal(gx, gy), ring_r, ring_z)
+        good = ok & keep & np.isfinite(sx) & np.isfinite(sy) & np.isfinite(ux)
+        Rn, Qn = _fit_base_conic(P[0][good], P[1][good], sx[good], sy[good], ux[good],
+                                 uy[good], w_all[good], R, Q, fit_q=it > 0)
+        dR = abs(Rn - R) + abs(Qn - Q)
+        R, Q = Rn, Qn
+        surf = SplineHeight(R, Q, -1.0, -1.0, 1.0, np.zeros((4, 4)))
+        if dR < 1e-7:
+            break
+    history.append({"level": "conic", "iterations": it + 1, "R_mm": R, "Q": Q})
+
+    # ---- spline levels
+    rho = np.hypot(P[0], P[1])
+    half = float(np.max(np.abs(P[:2][:, ok]))) + 1e-3
+    info_level = {}
+    sysg = None
+    for h in knots_mm:
+        x0, n = spline_grid(half, h)
+        Pen = second_difference_penalty(n, n).toarray()
+        a0 = tensor_design(np.array([0.0]), np.array([0.0]), x0, x0, h, n, n).toarray().ravel()
+        lam_level = lam
+        P_prev = P.copy()
+        for it in range(max_iter):
+            P, ok = intersect_rays(surf, o, d)
+            z, gx, gy = sag_grad(surf, P[0], P[1])
+            sx, sy, _, ux, uy = measured_slopes(P, d, unit_normal(gx, gy), ring_r, ring_z)
+            fin = ok & np.isfinite(sx) & np.isfinite(sy) & np.isfinite(ux)
+            good = fin & keep
+            xg, yg = P[0][good], P[1][good]
+            uxg, uyg = ux[good], uy[good]
+            dr2 = conic_dsag_dr2(xg * xg + yg * yg, R, Q)
+            b = uxg * (sx[good] - 2 * xg * dr2) + uyg * (sy[good] - 2 * yg * dr2)
+            A = (sp.diags(uxg) @ tensor_design(xg, yg, x0, x0, h, n, n, 1, 0)
+                 + sp.diags(uyg) @ tensor_design(xg, yg, x0, x0, h, n, n, 0, 1)).tocsr()
+            w = w_all[good]
+            G, Atb, btb = normal_equations(A, b, w)
+            G += (1e4 * w.mean()) * np.outer(a0, a0)  # z(0,0) = 0
+            if lam_level is None or (it == 0 and lam is None):
+                sysg = GCVSystem.build(G, Pen, Atb, btb, b.size)
+                lam_level, rss, edf = sysg.best_lambda()
+                c = sysg.solve(lam_level)
+            else:
+                cf = sla.cho_factor(G + lam_level * Pen)
+                c = sla.cho_solve(cf, Atb)
+            new = SplineHeight(R, Q, x0, x0, h, c.reshape(n, n))
+            # robust rejection (re-decided every iteration) on slope residuals of all points
+            zf, gxf, gyf = sag_grad(new, P[0], P[1])
+            resid = np.abs(ux * (gxf - sx) + uy * (gyf - sy))
+            resid_n = resid / edges.sigma_px
+            sig_r = 1.4826 * np.nanmedian(resid_n[fin])
+            thr = np.maximum(reject_sigma * sig_r * edges.sigma_px, 2e-3)
+            keep_new = fin & (resid <= thr)
+            newly = np.flatnonzero(keep_new != keep)
+            keep = keep_new
+            dz = float(np.nanmax(np.abs(new.sag(P[0][good], P[1][good]) - z[good])))
+            dP = float(np.nanmax(np.abs(P[:, good] - P_prev[:, good])))
+            P_prev = P
+            if debug: print(it, dz, dP, newly.size, lam_level)
+            surf = new
+            if dz < tol_mm and dP < tol_mm and newly.size == 0:
+                break
+        # final GCV weight at the converged geometry (reported)
+        info_level = {"level": f"h={h:g}mm", "iterations": it + 1, "lambda": lam_level,
+                      "n_coeffs": n * n, "dz_mm": dz, "dP_mm": dP}
+        history.append(info_level)
+
+    # ---- bookkeeping: residuals, measured zone, error estimate
+    P, ok = intersect_rays(surf, o, d)
+    z, gx, gy = sag_grad(surf, P[0], P[1])
+    sx, sy, phi_ring, ux, uy = measured_slopes(P, d, unit_normal(gx, gy), ring_r, ring_z)
+    good = ok & keep & np.isfinite(sx) & np.isfinite(ux)
+    rs = (ux * (gx - sx) + uy * (gy - sy))[good]
+    slope_rms = float(np.sqrt(np.mean(rs**2)))
+    edf = sysg.gcv(info_level["lambda"])[2] if sysg is not None else 0.0
+    sigma2 = float(np.sum(rs**2 * w_all[good]) / max(good.sum() - edf, 1))
+    zone = measured_zone(P[0][good], P[1][good], zone_sectors)
+    surf.meta.update({"zone_azimuth_rad": zone[0], "zone_radius_mm": zone[1]})
+    surf.domain_radius_mm = float(np.max(zone[1]))
+    fit_um = np.nan
+    if sysg is not None:
+        fit_um = _elevation_sd_um(surf, sysg, info_level["lambda"], sigma2)
+    info = {
+        "levels": history,
+        "n_points": int(edges.n),
+        "n_used": int(good.sum()),
+        "n_rejected": int((~keep).sum()),
+        "slope_rms_mrad": slope_rms * 1000,
+        "fit_rms_um": fit_um,
+        "base_radius_mm": R,
+        "base_Q": Q,
+        "max_rho_mm": float(np.max(rho)),
+        "seconds": time.perf_counter() - t0,
+    }
+    return Reconstruction(surf, info)
+
+
+def _elevation_sd_um(surf: SplineHeight, sysg: GCVSystem, lam: float, sigma2: float,
+                     zone_mm: float = 8.0) -> float:
+    """RMS over the central zone of the posterior SD of the height relative to piston and
+    tilt is not separated here: the apex constraint fixes piston, so this is the SD of the
+    height at each point (um)."""
+    g = np.linspace(-zone_mm / 2, zone_mm / 2, 17)
+    X, Y = np.meshgrid(g, g)
+    inside = np.hypot(X, Y) <= zone_mm / 2
+    ny, nx = surf.coeffs.shape
+    B = tensor_design(X[inside], Y[inside], surf.x0_mm, surf.y0_mm, surf.h_mm, nx, ny).toarray()
+    BV = B @ sysg.V
+    var = sigma2 * np.sum(BV * BV / sysg._d(lam), axis=1)
+    return float(np.sqrt(np.mean(var)) * 1000)
+
+
+def measured_zone(x, y, sectors: int = 64) -> tuple[np.ndarray, np.ndarray]:
+    """Outer boundary of the measured zone: per azimuth sector, the largest point radius."""
+    phi = np.mod(np.arctan2(y, x), 2 * np.pi)
+    r = np.hypot(x, y)
+    k = np.minimum((phi / (2 * np.pi) * sectors).astype(int), sectors - 1)
+    rmax = np.zeros(sectors)
+    np.maximum.at(rmax, k, r)
+    if np.any(rmax == 0):  # empty sectors: borrow the neighbours' minimum
+        filled = rmax.copy()
+        for i in np.flatnonzero(rmax == 0):
+            nb = [rmax[(i - 1) % sectors], rmax[(i + 1) % sectors]]
+            filled[i] = min(v for v in nb) if min(nb) > 0 else 0.0
+        rmax = filled
+    az = (np.arange(sectors) + 0.5) * 2 * np.pi / sectors
+    return az, rmax
+
+
+def inside_zone(surface, x, y) -> np.ndarray:
+    """True where (x, y) lies inside the surface's measured zone (if it has one)."""
+    x = np.asarray(x, float)
+    y = np.asarray(y, float)
+    meta = getattr(surface, "meta", {}) or {}
+    if "zone_radius_mm" not in meta:
+        return np.hypot(x, y) <= getattr(surface, "domain_radius_mm", np.inf)
+    az = np.asarray(meta["zone_azimuth_rad"])
+    rz = np.asarray(meta["zone_radius_mm"])
+    phi = np.mod(np.arctan2(y, x), 2 * np.pi)
+    rb = np.interp(phi, np.concatenate([az - 2 * np.pi, az, az + 2 * np.pi]),
+                   np.concatenate([rz, rz, rz]))
+    return np.hypot(x, y) <= rb
+
+
+def export_surface_npz(path, surface, half_width_mm: float = 5.5, step_mm: float = 0.05
+                       ) -> None:
+    """Write SURF.npz: x_mm, y_mm (1-D), z_mm [y, x] sag from the apex (NaN outside the
+    measured zone), plus the spline description (for exact reloading)."""
+    from vrr_clinic.errors import atomic_path
+
+    n = int(round(2 * half_width_mm / step_mm)) + 1
+    g = np.linspace(-half_width_mm, half_width_mm, n)
+    X, Y = np.meshgrid(g, g)
+    Z = surface.sag(X, Y)
+    Z = np.where(inside_zone(surface, X, Y), Z, np.nan)
+    extra = {}
+    if isinstance(surface, SplineHeight):
+        extra = {"spline_coeffs_mm": surface.coeffs,
+                 "spline_x0_mm": surface.x0_mm + surface.h_mm,  # optics-core convention
+                 "spline_y0_mm": surface.y0_mm + surface.h_mm,
+                 "spline_h_mm": surface.h_mm, "base_radius_mm": surface.radius_mm,
+                 "base_Q": surface.Q}
+    with atomic_path(path, suffix=".npz") as tmp:
+        with open(tmp, "wb") as fh:
+            np.savez_compressed(fh, x_mm=g, y_mm=g, z_mm=Z, **extra)

@@ -1,0 +1,263 @@
+"""Disability glare and straylight: the wide-angle tail of the eye's PSF.
+
+Two published point-spread functions, both as densities per steradian of the light entering
+the eye (cd/m² of veil per lx at the eye), angle θ in degrees:
+
+* **CIE 146:2002** general glare spread function (Vos & van den Berg), valid 0.1°–100°,
+  age A in years and pigmentation p (0 very dark … 0.5 brown … 1.0 blue-green … 1.2 very
+  light eyes)::
+
+      GSF(θ) = 10/θ³ + (5/θ² + 0.1 p/θ) (1 + (A/62.5)⁴) + 0.0025 p
+
+  and its 1°–30° simplification, the age-adjusted Stiles–Holladay ``10 (1 + (A/70)⁴) / θ²``.
+* **Spencer, Shirley, Zimmerman & Greenberg 1995** photopic PSF, three terms carrying 38.4 %,
+  47.8 % and 13.8 % of the energy over the hemisphere::
+
+      P(θ) = 0.384·2.61e6 exp(−(θ/0.02)²) + 0.478·20.91/(θ+0.02)³ + 0.138·72.37/(θ+0.02)²
+
+How the tail joins the eye PSF (:func:`glare_kernel`): the tail density (CIE for θ ≥ 0.1°;
+Spencer's second and third terms, its Gaussian core being the optics) is integrated over the
+image's pixels, out to the frame's own angular span (light scattered beyond that cannot land
+on a pixel of the simulated field). Its sum f is the glare energy fraction actually applied;
+the eye's geometric PSF keeps 1 − f, so the whole kernel sums to 1. The tail within
+``near_radius_px`` goes into the full-resolution near kernel, the rest into a smooth
+:class:`~.convolve.FarField` applied on a decimated grid (a smoothstep blend between R/2 and R
+makes the far part smooth).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import UserError
+from .convolve import FarField, pad_kernel
+
+DEG = math.pi / 180.0
+ARCMIN = DEG / 60.0
+
+#: Spencer et al. 1995 term weights (energy fractions) and shape constants.
+SPENCER_WEIGHTS = (0.384, 0.478, 0.138)
+SPENCER_CONST = (2.61e6, 20.91, 72.37)
+MODELS = ("cie", "spencer")
+
+
+def spencer_terms(theta_deg: np.ndarray | float) -> np.ndarray:
+    """The three weighted terms of Spencer's PSF (per sr), shape (3, …)."""
+    t = np.asarray(theta_deg, dtype=np.float64)
+    return np.stack([
+        SPENCER_WEIGHTS[0] * SPENCER_CONST[0] * np.exp(-(t / 0.02) ** 2),
+        SPENCER_WEIGHTS[1] * SPENCER_CONST[1] / (t + 0.02) ** 3,
+        SPENCER_WEIGHTS[2] * SPENCER_CONST[2] / (t + 0.02) ** 2,
+    ])
+
+
+def spencer_psf(theta_deg: np.ndarray | float) -> np.ndarray:
+    """Spencer et al. 1995 photopic PSF (per sr)."""
+    return spencer_terms(theta_deg).sum(axis=0)
+
+
+def _check_age_pig(age_years: float, pigmentation: float) -> None:
+    if not (0 <= age_years <= 120):
+        raise UserError(f"age must be between 0 and 120 years, got {age_years}")
+    if not (0 <= pigmentation <= 1.5):
+        raise UserError(f"pigmentation must be between 0 (very dark) and 1.2 (very light), "
+                        f"got {pigmentation}")
+
+
+def cie_gsf(theta_deg: np.ndarray | float, age_years: float = 25.0,
+            pigmentation: float = 0.5) -> np.ndarray:
+    """CIE 146:2002 general glare spread function, L_veil / E_glare in sr⁻¹ (0.1°–100°)."""
+    _check_age_pig(age_years, pigmentation)
+    t = np.asarray(theta_deg, dtype=np.float64)
+    age = 1.0 + (age_years / 62.5) ** 4
+    return 10.0 / t**3 + (5.0 / t**2 + 0.1 * pigmentation / t) * age + 0.0025 * pigmentation
+
+
+def stiles_holladay_age(theta_deg: np.ndarray | float, age_years: float = 25.0) -> np.ndarray:
+    """Age-adjusted Stiles–Holladay disability glare formula (1°–30°), sr⁻¹."""
+    t = np.asarray(theta_deg, dtype=np.float64)
+    return 10.0 * (1.0 + (age_years / 70.0) ** 4) / t**2
+
+
+def veiling_luminance(illuminance_lx: float, theta_deg: float, age_years: float = 25.0,
+                      pigmentation: float = 0.5, model: str = "cie") -> float:
+    """Equivalent veiling luminance (cd/m²) from a glare source giving ``illuminance_lx`` at
+    the eye, ``theta_deg`` off the line of sight."""
+    if model == "cie":
+        return float(illuminance_lx * cie_gsf(theta_deg, age_years, pigmentation))
+    if model == "stiles-holladay":
+        return float(illuminance_lx * stiles_holladay_age(theta_deg, age_years))
+    if model == "spencer":
+        return float(illuminance_lx * spencer_psf(theta_deg))
+    raise UserError(f"unknown glare model {model!r}")
+
+
+def solid_angle_integral(density, theta_min_deg: float, theta_max_deg: float) -> float:
+    """∫ density(θ) dΩ over the annulus θ_min…θ_max (dΩ = 2π sin θ dθ, θ in radians)."""
+    from scipy.integrate import quad
+
+    f = lambda u: float(density(math.exp(u))) * 2 * math.pi * math.sin(math.exp(u) * DEG) \
+        * math.exp(u) * DEG
+    lo = math.log(max(theta_min_deg, 1e-6))
+    hi = math.log(theta_max_deg)
+    pts = [math.log(v) for v in (0.01, 0.02, 0.05, 0.1, 1.0, 10.0) if lo < math.log(v) < hi]
+    val, _ = quad(f, lo, hi, points=pts or None, limit=400, epsabs=0, epsrel=1e-10)
+    if theta_min_deg <= 0:  # add the tiny disc 0..1e-6 deg
+        val += float(density(0.0)) * math.pi * (1e-6 * DEG) ** 2
+    return val
+
+
+def spencer_energy_fractions(theta_max_deg: float = 90.0) -> np.ndarray:
+    """Energy of each Spencer term integrated over solid angle out to ``theta_max_deg``."""
+    return np.array([
+        solid_angle_integral(lambda t, i=i: spencer_terms(t)[i], 0.0, theta_max_deg)
+        for i in range(3)
+    ])
+
+
+@dataclass(frozen=True)
+class GlareModel:
+    """Which wide-angle tail to add, for whom."""
+
+    model: str = "cie"
+    age_years: float = 25.0
+    pigmentation: float = 0.5
+
+    def __post_init__(self) -> None:
+        if self.model not in MODELS:
+            raise UserError(f"glare model must be one of {MODELS}, got {self.model!r}")
+        _check_age_pig(self.age_years, self.pigmentation)
+
+    @property
+    def theta_min_deg(self) -> float:
+        return 0.1 if self.model == "cie" else 0.0
+
+    @property
+    def theta_max_deg(self) -> float:
+        return 100.0 if self.model == "cie" else 90.0
+
+    def tail_density(self, theta_deg: np.ndarray) -> np.ndarray:
+        """Density (sr⁻¹) of the tail that is added to the optics' PSF."""
+        t = np.asarray(theta_deg, dtype=np.float64)
+        if self.model == "cie":
+            with np.errstate(divide="ignore", invalid="ignore"):
+                d = cie_gsf(np.maximum(t, 1e-9), self.age_years, self.pigmentation)
+            return np.where((t >= 0.1) & (t <= 100.0), d, 0.0)
+        terms = spencer_terms(t)
+        return np.where(t <= 90.0, terms[1] + terms[2], 0.0)
+
+    def full_fraction(self) -> float:
+        """Energy of the whole tail over its published angular range."""
+        return solid_angle_integral(self.tail_density, self.theta_min_deg, self.theta_max_deg)
+
+
+def _smoothstep(r: np.ndarray, r0: float, r1: float) -> np.ndarray:
+    t = np.clip((r - r0) / (r1 - r0), 0.0, 1.0)
+    return t * t * (3.0 - 2.0 * t)
+
+
+def _pixel_integrated_tail(model: GlareModel, R: int, pitch_arcmin: float, ss: int = 5,
+                           ss_centre: int = 41) -> np.ndarray:
+    """Near tail (1 − w(r)) × density × dΩ, integrated over each pixel of a (2R+1)² grid."""
+    omega = (pitch_arcmin * ARCMIN) ** 2
+    n = 2 * R + 1
+    out = np.zeros((n, n))
+    # generic pixels: ss x ss midpoint rule
+    off = (np.arange(ss) + 0.5) / ss - 0.5
+    yy = np.arange(-R, R + 1, dtype=np.float64)
+    for oy in off:
+        for ox in off:
+            dy = yy[:, None] + oy
+            dx = yy[None, :] + ox
+            r = np.hypot(dy, dx)
+            out += model.tail_density(r * pitch_arcmin / 60.0) * (1.0 - _smoothstep(r, R / 2, R))
+    out *= omega / ss**2
+    # central 7x7 pixels (steep or singular part): finer rule
+    c = min(3, R)
+    off = (np.arange(ss_centre) + 0.5) / ss_centre - 0.5
+    for iy in range(-c, c + 1):
+        for ix in range(-c, c + 1):
+            dy = iy + off[:, None]
+            dx = ix + off[None, :]
+            r = np.hypot(dy, dx)
+            v = model.tail_density(r * pitch_arcmin / 60.0) * (1.0 - _smoothstep(r, R / 2, R))
+            out[R + iy, R + ix] = v.mean() * omega
+    return out
+
+
+def far_weight_fn(model: GlareModel, R: int, pitch_arcmin: float):
+    omega = (pitch_arcmin * ARCMIN) ** 2
+
+    def weight(dy: np.ndarray, dx: np.ndarray) -> np.ndarray:
+        r = np.hypot(dy, dx)
+        return model.tail_density(r * pitch_arcmin / 60.0) * _smoothstep(r, R / 2, R) * omega
+
+    return weight
+
+
+def far_kernel_full(model: GlareModel, R: int, pitch_arcmin: float, H: int, W: int) -> np.ndarray:
+    """The far kernel at full resolution, (2H − 1, 2W − 1): for reference convolutions."""
+    w = far_weight_fn(model, R, pitch_arcmin)
+    dy = np.arange(-(H - 1), H, dtype=np.float64)
+    dx = np.arange(-(W - 1), W, dtype=np.float64)
+    return w(dy[:, None], dx[None, :])
+
+
+def _far_total(model: GlareModel, R: int, pitch_arcmin: float, H: int, W: int) -> float:
+    w = far_weight_fn(model, R, pitch_arcmin)
+    dy = np.arange(0, H, dtype=np.float64)
+    dx = np.arange(0, W, dtype=np.float64)
+    q = w(dy[:, None], dx[None, :])
+    mult = np.ones_like(q) * 4.0
+    mult[0, :] = 2.0
+    mult[:, 0] = 2.0
+    mult[0, 0] = 1.0
+    return float((q * mult).sum())
+
+
+@dataclass
+class GlareKernel:
+    near: np.ndarray          # (K, K) or (C, K, K), full resolution
+    far: FarField | None
+    fraction: float           # glare energy fraction applied (near tail + far)
+    near_fraction: float
+    far_fraction: float
+    full_fraction: float      # tail energy over the model's whole angular range
+    near_radius_px: int
+
+
+def glare_kernel(eye_psf: np.ndarray, image_shape: tuple[int, int], arcmin_per_px: float,
+                 model: GlareModel, near_radius_px: int = 96,
+                 decimate: int | None = None) -> GlareKernel:
+    """Combine an eye PSF (already at the image pitch, odd-sized, sum 1) with a glare tail.
+
+    Returns the full-resolution near kernel and the far field for
+    :func:`~.convolve.convolve`. The tail extends over the frame's span ``(2H−1, 2W−1)``.
+    """
+    H, W = image_shape
+    R = int(max(4, near_radius_px))
+    s = decimate if decimate is not None else max(1, R // 24)
+    tail_near = _pixel_integrated_tail(model, R, arcmin_per_px)
+    far_total = _far_total(model, R, arcmin_per_px, H, W)
+    # the near tail also only exists within the frame span
+    if 2 * H - 1 < tail_near.shape[0] or 2 * W - 1 < tail_near.shape[1]:
+        cy = min(R, H - 1)
+        cx = min(R, W - 1)
+        mask = np.zeros_like(tail_near)
+        mask[R - cy:R + cy + 1, R - cx:R + cx + 1] = 1.0
+        tail_near = tail_near * mask
+    near_frac = float(tail_near.sum())
+    f = near_frac + far_total
+    if not (0 <= f < 1):
+        raise UserError(f"glare tail carries {f:.3f} of the energy; it must be below 1")
+    e = np.asarray(eye_psf, dtype=np.float64)
+    kh, kw = e.shape[-2:]
+    n = 2 * R + 1
+    size = (max(kh, n) | 1, max(kw, n) | 1)
+    near = (1.0 - f) * pad_kernel(e, size) + pad_kernel(tail_near, size)
+    far = FarField(far_weight_fn(model, R, arcmin_per_px), s, far_total) if far_total > 0 \
+        else None
+    return GlareKernel(near, far, f, near_frac, far_total, model.full_fraction(), R)

@@ -1,0 +1,142 @@
+"""HDR images in angular units and their OpenEXR files.
+
+An :class:`HDRImage` holds linear luminance (``Y``, shape ``(H, W)``) or linear RGB
+(shape ``(H, W, 3)``) in cd/m², indexed ``[y, x]`` with row 0 at the top, together with its
+angular pixel pitch (``arcmin_per_px``; square pixels, equiangular) and free metadata.
+
+EXR files carry the pitch and units as header attributes ``vrr_arcmin_per_px`` (float) and
+``vrr_units`` (string); other ``vrr_*`` attributes round-trip through :attr:`HDRImage.meta`.
+Files are written as contiguous float32 (the OpenEXR binding writes non-contiguous arrays
+wrongly and rejects float64; half would overflow at 65504 cd/m²). Any user EXR with ``R, G, B``
+or ``Y`` channels can be read; without the pitch attribute the caller must supply one.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..errors import UserError, atomic_path, require_file
+
+#: Rec. 709 / sRGB primaries: luminance weights of linear R, G, B.
+LUMA_709 = np.array([0.2126, 0.7152, 0.0722])
+
+
+@dataclass
+class HDRImage:
+    """Linear HDR image: ``data`` (H, W) luminance or (H, W, 3) RGB, in ``units``."""
+
+    data: np.ndarray
+    arcmin_per_px: float
+    units: str = "cd/m2"
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        a = np.asarray(self.data)
+        if a.ndim not in (2, 3) or (a.ndim == 3 and a.shape[2] != 3):
+            raise UserError(f"an HDR image must be (H, W) or (H, W, 3), got shape {a.shape}")
+        if not (math.isfinite(self.arcmin_per_px) and self.arcmin_per_px > 0):
+            raise UserError(f"arcmin_per_px must be positive, got {self.arcmin_per_px}")
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return int(self.data.shape[0]), int(self.data.shape[1])
+
+    @property
+    def is_rgb(self) -> bool:
+        return self.data.ndim == 3
+
+    def luminance(self) -> np.ndarray:
+        """Luminance (cd/m²) as float64 (H, W)."""
+        if self.is_rgb:
+            return np.asarray(self.data, dtype=np.float64) @ LUMA_709
+        return np.asarray(self.data, dtype=np.float64)
+
+    def field_deg(self) -> tuple[float, float]:
+        """Angular size (width, height) in degrees."""
+        h, w = self.shape
+        return w * self.arcmin_per_px / 60.0, h * self.arcmin_per_px / 60.0
+
+
+def write_exr(path: str | Path, image: HDRImage) -> Path:
+    """Write ``image`` as a ZIP-compressed float32 scanline EXR, atomically."""
+    import OpenEXR
+
+    data = np.asarray(image.data)
+    if not np.all(np.isfinite(data)):
+        raise UserError("refusing to write an EXR with NaN or infinite pixels")
+    header: dict[str, Any] = {
+        "compression": OpenEXR.ZIP_COMPRESSION,
+        "type": OpenEXR.scanlineimage,
+        "vrr_arcmin_per_px": float(image.arcmin_per_px),
+        "vrr_units": str(image.units),
+    }
+    for k, v in image.meta.items():
+        key = k if k.startswith("vrr_") else f"vrr_{k}"
+        if isinstance(v, bool):
+            header[key] = str(v)
+        elif isinstance(v, (int, float, np.integer, np.floating)):
+            header[key] = float(v)
+        else:
+            header[key] = str(v)
+    if data.ndim == 3:
+        channels = {"RGB": np.ascontiguousarray(data, dtype=np.float32)}
+    else:
+        channels = {"Y": np.ascontiguousarray(data, dtype=np.float32)}
+    path = Path(path)
+    with atomic_path(path, suffix=".exr") as tmp:
+        with OpenEXR.File(header, channels) as f:
+            f.write(str(tmp))
+    return path
+
+
+def read_exr(path: str | Path, arcmin_per_px: float | None = None) -> HDRImage:
+    """Read an EXR (RGB or Y) into an :class:`HDRImage` (float32).
+
+    ``arcmin_per_px`` overrides (or supplies, for foreign files) the angular pitch.
+    Corrupt or unreadable files raise a one-line :class:`UserError`.
+    """
+    import OpenEXR
+
+    p = require_file(path, "EXR image")
+    try:
+        with OpenEXR.File(str(p), separate_channels=True) as f:
+            header = dict(f.header())
+            chans = {name: np.array(ch.pixels) for name, ch in f.channels().items()}
+    except Exception as exc:  # the binding raises RuntimeError (and others) on bad files
+        raise UserError(f"cannot read EXR {p}: {' '.join(str(exc).split()) or 'corrupt file'}")
+    names = set(chans)
+    if {"R", "G", "B"} <= names:
+        data = np.stack([chans["R"], chans["G"], chans["B"]], axis=-1)
+    elif "Y" in names:
+        data = chans["Y"]
+    elif len(names) == 1:
+        data = next(iter(chans.values()))
+    else:
+        raise UserError(f"EXR {p} has channels {sorted(names)}; need R,G,B or Y")
+    data = np.ascontiguousarray(data, dtype=np.float32)
+    if data.ndim != 2 and not (data.ndim == 3 and data.shape[2] == 3):
+        raise UserError(f"EXR {p} has unsupported pixel layout {data.shape}")
+    if not np.all(np.isfinite(data)):
+        raise UserError(f"EXR {p} contains NaN or infinite pixels")
+    if np.any(data < 0):
+        raise UserError(f"EXR {p} contains negative luminance; it must be linear cd/m2")
+    pitch = arcmin_per_px
+    if pitch is None:
+        v = header.get("vrr_arcmin_per_px")
+        if v is None:
+            raise UserError(
+                f"EXR {p} has no vrr_arcmin_per_px attribute; give its angular pixel size "
+                "(--arcmin-per-px)"
+            )
+        pitch = float(v)
+    units = str(header.get("vrr_units", "cd/m2"))
+    meta = {
+        k[4:]: v for k, v in header.items()
+        if k.startswith("vrr_") and k not in ("vrr_arcmin_per_px", "vrr_units")
+    }
+    return HDRImage(data, float(pitch), units, meta)
