@@ -9,7 +9,7 @@ at least 30 million ray-surface intersections per second on 2 cores.
 
 Both tracers get the SAME rays (N collimated on-axis rays on a Fibonacci spiral over the
 entrance pupil, launched at z = -1 mm) and the same stop. Each round runs vrr-clinic
-(``--repeat`` timed runs after one warm-up, in this process) and then optiland
+(``--repeat`` timed runs after one full-size warm-up, in this process) and then optiland
 (``benchmarks/peer_optiland.py`` under /work/bench-venv, same repeat count after its own
 warm-up); rounds alternate so machine-load drift on this shared 2-core box hits both.
 Timed region, both sides: build the ray container from (3, N) arrays + trace to the retina.
@@ -46,8 +46,8 @@ from optics_validate_optiland import (  # noqa: E402
 def time_core(system, pos, d, wl, repeat):
     from vrr_clinic.optics.rays import ALIVE, RayBundle
 
-    warm = RayBundle(pos[:, :1000].copy(), d[:, :1000].copy(), wl)
-    system.trace(warm)  # numba compilation / cache load
+    # full-size warm-up: numba compilation / cache load, allocator and page warm-up
+    system.trace(RayBundle(pos.copy(), d.copy(), wl), in_place=True)
     times, out = [], None
     for _ in range(repeat):
         p, dd = pos.copy(), d.copy()

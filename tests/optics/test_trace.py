@@ -73,7 +73,7 @@ def test_conic_roots_match_brute_force_root_finding():
         comp = CompositeSag(Conic(r, k))
         kind, prm, aux = comp.pack()
         prm[K.P_AUX] = 0
-        t2, ok2 = K.general_intersect(kind, prm, np.ascontiguousarray(aux), *p, *d)
+        t2, ok2 = K.general_intersect(kind, prm[None, :], 0, np.ascontiguousarray(aux), *p, *d)
         assert ok2 and abs(t2 - t) < 1e-10
 
 

@@ -75,7 +75,7 @@ MAX_GRIN_STEPS = 200000
 
 
 # ============================================================================ sag functions
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", error_model="numpy")
 def _conic_sag_grad(c, k, x, y):
     """Sag and gradient of a conic; ok=False outside its domain (sqrt of a negative)."""
     r2 = x * x + y * y
@@ -90,7 +90,7 @@ def _conic_sag_grad(c, k, x, y):
     return z, g * x, g * y, True
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", error_model="numpy")
 def _biconic_sag_grad(cx, kx, cy, ky, ca, sa, x, y):
     u = x * ca + y * sa
     v = -x * sa + y * ca
@@ -112,7 +112,7 @@ def _biconic_sag_grad(cx, kx, cy, ky, ca, sa, x, y):
     return z, dzu * ca - dzv * sa, dzu * sa + dzv * ca, True
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", error_model="numpy")
 def _bspline_weights(t):
     """Uniform cubic B-spline weights and derivatives (w.r.t. t) on one cell."""
     it = 1.0 - t
@@ -129,7 +129,7 @@ def _bspline_weights(t):
     return w0, w1, w2, w3, d0, d1, d2, d3
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _bspline_eval(aux, off, x, y):
     """Value and gradient of the B-spline residual; ok=False outside the spline domain."""
     x0 = aux[off]
@@ -176,7 +176,7 @@ def _bspline_eval(aux, off, x, y):
     return z, gx / hx, gy / hy, True
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _composite_extra(aux, off, zr, x, y):
     """Zernike monomials (normalised by zr) plus Gaussian bumps."""
     z = 0.0
@@ -216,31 +216,31 @@ def _composite_extra(aux, off, zr, x, y):
     return z, gx, gy
 
 
-@njit(cache=True)
-def sag_grad(kind, prm, aux, x, y):
+@njit(cache=True, error_model="numpy")
+def sag_grad(kind, prm, si, aux, x, y):
     """Sag z(x, y) (mm, local frame) and its gradient; ok=False outside the domain."""
     if kind == K_PLANE or kind == K_IDEAL:
         return 0.0, 0.0, 0.0, True
     if kind == K_CONIC:
-        return _conic_sag_grad(prm[P_C], prm[P_K], x, y)
+        return _conic_sag_grad(prm[si, P_C], prm[si, P_K], x, y)
     if kind == K_BICONIC:
         return _biconic_sag_grad(
-            prm[P_C], prm[P_K], prm[P_CY], prm[P_KY], prm[P_COS], prm[P_SIN], x, y
+            prm[si, P_C], prm[si, P_K], prm[si, P_CY], prm[si, P_KY], prm[si, P_COS], prm[si, P_SIN], x, y
         )
-    off = int(prm[P_AUX])
+    off = int(prm[si, P_AUX])
     if kind == K_COMPOSITE:
-        if prm[P_BASE] == 2.0:
+        if prm[si, P_BASE] == 2.0:
             z, gx, gy, ok = _biconic_sag_grad(
-                prm[P_C], prm[P_K], prm[P_CY], prm[P_KY], prm[P_COS], prm[P_SIN], x, y
+                prm[si, P_C], prm[si, P_K], prm[si, P_CY], prm[si, P_KY], prm[si, P_COS], prm[si, P_SIN], x, y
             )
         else:
-            z, gx, gy, ok = _conic_sag_grad(prm[P_C], prm[P_K], x, y)
+            z, gx, gy, ok = _conic_sag_grad(prm[si, P_C], prm[si, P_K], x, y)
         if not ok:
             return z, gx, gy, False
-        ez, egx, egy = _composite_extra(aux, off, prm[P_ZR], x, y)
+        ez, egx, egy = _composite_extra(aux, off, prm[si, P_ZR], x, y)
         return z + ez, gx + egx, gy + egy, True
     if kind == K_BSPLINE:
-        z, gx, gy, ok = _conic_sag_grad(prm[P_C], prm[P_K], x, y)
+        z, gx, gy, ok = _conic_sag_grad(prm[si, P_C], prm[si, P_K], x, y)
         if not ok:
             return z, gx, gy, False
         sz, sgx, sgy, ok2 = _bspline_eval(aux, off, x, y)
@@ -249,7 +249,7 @@ def sag_grad(kind, prm, aux, x, y):
 
 
 # ============================================================================ intersections
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def conic_intersect(c, k, px, py, pz, dx, dy, dz):
     """Distance t along the ray to a conic's vertex sheet (numerically stable quadratic).
 
@@ -299,25 +299,25 @@ def conic_intersect(c, k, px, py, pz, dx, dy, dz):
     return 0.0, False
 
 
-@njit(cache=True)
-def _f(kind, prm, aux, px, py, pz, dx, dy, dz, t):
-    z, gx, gy, ok = sag_grad(kind, prm, aux, px + t * dx, py + t * dy)
+@njit(cache=True, error_model="numpy")
+def _f(kind, prm, si, aux, px, py, pz, dx, dy, dz, t):
+    z, gx, gy, ok = sag_grad(kind, prm, si, aux, px + t * dx, py + t * dy)
     return pz + t * dz - z, dz - gx * dx - gy * dy, ok
 
 
-@njit(cache=True)
-def general_intersect(kind, prm, aux, px, py, pz, dx, dy, dz):
+@njit(cache=True, error_model="numpy")
+def general_intersect(kind, prm, si, aux, px, py, pz, dx, dy, dz):
     """Intersection with a general sag by Newton from the base-conic hit, then bracketing.
 
     Returns (t, ok). Newton stops when |Δt| < 1e-13 mm; if it fails (leaves the domain,
     stalls or diverges) a bracket is searched outward from the start and bisected.
     """
-    if kind == K_BICONIC or (kind == K_COMPOSITE and prm[P_BASE] == 2.0):
-        cm = 0.5 * (prm[P_C] + prm[P_CY])
-        km = 0.5 * (prm[P_K] + prm[P_KY])
+    if kind == K_BICONIC or (kind == K_COMPOSITE and prm[si, P_BASE] == 2.0):
+        cm = 0.5 * (prm[si, P_C] + prm[si, P_CY])
+        km = 0.5 * (prm[si, P_K] + prm[si, P_KY])
     else:
-        cm = prm[P_C]
-        km = prm[P_K]
+        cm = prm[si, P_C]
+        km = prm[si, P_K]
     t0, ok0 = conic_intersect(cm, km, px, py, pz, dx, dy, dz)
     if not ok0:
         if dz == 0.0:
@@ -325,18 +325,18 @@ def general_intersect(kind, prm, aux, px, py, pz, dx, dy, dz):
         t0 = -pz / dz
     t = t0
     for _ in range(60):
-        f, fp, ok = _f(kind, prm, aux, px, py, pz, dx, dy, dz, t)
+        f, fp, ok = _f(kind, prm, si, aux, px, py, pz, dx, dy, dz, t)
         if not ok or fp == 0.0 or not math.isfinite(f):
             break
         step = f / fp
         t -= step
         if abs(step) < NEWTON_TOL_MM * (1.0 + abs(t)):
-            f2, fp2, ok2 = _f(kind, prm, aux, px, py, pz, dx, dy, dz, t)
+            f2, fp2, ok2 = _f(kind, prm, si, aux, px, py, pz, dx, dy, dz, t)
             if ok2 and abs(f2) < 1e-10:
                 return t, True
             break
     # fallback: bracket around t0 and bisect
-    fa, _, oka = _f(kind, prm, aux, px, py, pz, dx, dy, dz, t0)
+    fa, _, oka = _f(kind, prm, si, aux, px, py, pz, dx, dy, dz, t0)
     if not oka:
         return 0.0, False
     if fa == 0.0:
@@ -350,7 +350,7 @@ def general_intersect(kind, prm, aux, px, py, pz, dx, dy, dz):
     for _ in range(40):
         for sgn in (1.0, -1.0):
             tb = t0 + sgn * delta
-            fb, _, okb = _f(kind, prm, aux, px, py, pz, dx, dy, dz, tb)
+            fb, _, okb = _f(kind, prm, si, aux, px, py, pz, dx, dy, dz, tb)
             if okb and fb * fa <= 0.0:
                 if sgn > 0:
                     lo, hi, flo, fhi = t0, tb, fa, fb
@@ -365,7 +365,7 @@ def general_intersect(kind, prm, aux, px, py, pz, dx, dy, dz):
         return 0.0, False
     for _ in range(200):
         mid = 0.5 * (lo + hi)
-        fm, _, okm = _f(kind, prm, aux, px, py, pz, dx, dy, dz, mid)
+        fm, _, okm = _f(kind, prm, si, aux, px, py, pz, dx, dy, dz, mid)
         if not okm:
             return 0.0, False
         if (fm <= 0.0) == (flo <= 0.0):
@@ -377,59 +377,59 @@ def general_intersect(kind, prm, aux, px, py, pz, dx, dy, dz):
     return 0.5 * (lo + hi), True
 
 
-@njit(cache=True)
-def intersect(kind, prm, aux, px, py, pz, dx, dy, dz):
+@njit(cache=True, error_model="numpy")
+def intersect(kind, prm, si, aux, px, py, pz, dx, dy, dz):
     """(t, ok) to the surface of ``kind`` in its local frame."""
     if kind == K_PLANE or kind == K_IDEAL:
         if dz == 0.0:
             return 0.0, False
         return -pz / dz, True
     if kind == K_CONIC:
-        return conic_intersect(prm[P_C], prm[P_K], px, py, pz, dx, dy, dz)
-    return general_intersect(kind, prm, aux, px, py, pz, dx, dy, dz)
+        return conic_intersect(prm[si, P_C], prm[si, P_K], px, py, pz, dx, dy, dz)
+    return general_intersect(kind, prm, si, aux, px, py, pz, dx, dy, dz)
 
 
 # ============================================================================ GRIN media
-@njit(cache=True, inline="always")
-def _grin_n_grad(g, x, y, z):
-    zl = z - g[G_Z0]
+@njit(cache=True, inline="always", error_model="numpy")
+def _grin_n_grad(g, gi, x, y, z):
+    zl = z - g[gi, G_Z0]
     r2 = x * x + y * y
-    n = g[1] + zl * (g[2] + zl * (g[3] + zl * (g[4] + zl * g[5]))) + g[G_B2] * r2 + g[G_B4] * r2 * r2
-    dndz = g[2] + zl * (2.0 * g[3] + zl * (3.0 * g[4] + zl * 4.0 * g[5]))
-    dr = 2.0 * g[G_B2] + 4.0 * g[G_B4] * r2
+    n = g[gi, 1] + zl * (g[gi, 2] + zl * (g[gi, 3] + zl * (g[gi, 4] + zl * g[gi, 5]))) + g[gi, G_B2] * r2 + g[gi, G_B4] * r2 * r2
+    dndz = g[gi, 2] + zl * (2.0 * g[gi, 3] + zl * (3.0 * g[gi, 4] + zl * 4.0 * g[gi, 5]))
+    dr = 2.0 * g[gi, G_B2] + 4.0 * g[gi, G_B4] * r2
     return n, dr * x, dr * y, dndz
 
 
-@njit(cache=True, inline="always")
-def grin_index(g, x, y, z):
-    n, _, _, _ = _grin_n_grad(g, x, y, z)
+@njit(cache=True, inline="always", error_model="numpy")
+def grin_index(g, gi, x, y, z):
+    n, _, _, _ = _grin_n_grad(g, gi, x, y, z)
     return n
 
 
-@njit(cache=True, inline="always")
-def _grin_D(g, x, y, z):
-    n, gx, gy, gz = _grin_n_grad(g, x, y, z)
+@njit(cache=True, inline="always", error_model="numpy")
+def _grin_D(g, gi, x, y, z):
+    n, gx, gy, gz = _grin_n_grad(g, gi, x, y, z)
     return n * gx, n * gy, n * gz, n
 
 
-@njit(cache=True)
-def _grin_step(g, x, y, z, tx, ty, tz, h):
+@njit(cache=True, error_model="numpy")
+def _grin_step(g, gi, x, y, z, tx, ty, tz, h):
     """One Sharma–Kumar–Ghatak RK step of d²R/dt² = n∇n (dt = ds/n, T = n dR/ds).
 
     Returns the new state and the optical path of the step (Simpson on n² dt).
     """
-    ax, ay, az, n0 = _grin_D(g, x, y, z)
+    ax, ay, az, n0 = _grin_D(g, gi, x, y, z)
     ax *= h
     ay *= h
     az *= h
     bx, by, bz, nm = _grin_D(
-        g, x + 0.5 * h * tx + 0.125 * h * ax, y + 0.5 * h * ty + 0.125 * h * ay,
+        g, gi, x + 0.5 * h * tx + 0.125 * h * ax, y + 0.5 * h * ty + 0.125 * h * ay,
         z + 0.5 * h * tz + 0.125 * h * az,
     )
     bx *= h
     by *= h
     bz *= h
-    cx, cy, cz, n1 = _grin_D(g, x + h * tx + 0.5 * h * bx, y + h * ty + 0.5 * h * by,
+    cx, cy, cz, n1 = _grin_D(g, gi, x + h * tx + 0.5 * h * bx, y + h * ty + 0.5 * h * by,
                              z + h * tz + 0.5 * h * bz)
     cx *= h
     cy *= h
@@ -440,102 +440,102 @@ def _grin_step(g, x, y, z, tx, ty, tz, h):
     ntx = tx + (ax + 4.0 * bx + cx) / 6.0
     nty = ty + (ay + 4.0 * by + cy) / 6.0
     ntz = tz + (az + 4.0 * bz + cz) / 6.0
-    n_end = grin_index(g, nx_, ny_, nz_)
+    n_end = grin_index(g, gi, nx_, ny_, nz_)
     opl = h / 6.0 * (n0 * n0 + 4.0 * nm * nm + n_end * n_end)
     return nx_, ny_, nz_, ntx, nty, ntz, opl
 
 
-@njit(cache=True, inline="always")
-def _to_local(prm, x, y, z):
-    lx = x - prm[P_DX]
-    ly = y - prm[P_DY]
-    lz = z - prm[P_Z]
-    if prm[P_TILT] != 0.0:
+@njit(cache=True, inline="always", error_model="numpy")
+def _to_local(prm, si, x, y, z):
+    lx = x - prm[si, P_DX]
+    ly = y - prm[si, P_DY]
+    lz = z - prm[si, P_Z]
+    if prm[si, P_TILT] != 0.0:
         r = P_R
         return (
-            prm[r] * lx + prm[r + 1] * ly + prm[r + 2] * lz,
-            prm[r + 3] * lx + prm[r + 4] * ly + prm[r + 5] * lz,
-            prm[r + 6] * lx + prm[r + 7] * ly + prm[r + 8] * lz,
+            prm[si, r] * lx + prm[si, r + 1] * ly + prm[si, r + 2] * lz,
+            prm[si, r + 3] * lx + prm[si, r + 4] * ly + prm[si, r + 5] * lz,
+            prm[si, r + 6] * lx + prm[si, r + 7] * ly + prm[si, r + 8] * lz,
         )
     return lx, ly, lz
 
 
-@njit(cache=True, inline="always")
-def _dir_local(prm, x, y, z):
-    if prm[P_TILT] != 0.0:
+@njit(cache=True, inline="always", error_model="numpy")
+def _dir_local(prm, si, x, y, z):
+    if prm[si, P_TILT] != 0.0:
         r = P_R
         return (
-            prm[r] * x + prm[r + 1] * y + prm[r + 2] * z,
-            prm[r + 3] * x + prm[r + 4] * y + prm[r + 5] * z,
-            prm[r + 6] * x + prm[r + 7] * y + prm[r + 8] * z,
+            prm[si, r] * x + prm[si, r + 1] * y + prm[si, r + 2] * z,
+            prm[si, r + 3] * x + prm[si, r + 4] * y + prm[si, r + 5] * z,
+            prm[si, r + 6] * x + prm[si, r + 7] * y + prm[si, r + 8] * z,
         )
     return x, y, z
 
 
-@njit(cache=True, inline="always")
-def _dir_global(prm, x, y, z):
-    if prm[P_TILT] != 0.0:
+@njit(cache=True, inline="always", error_model="numpy")
+def _dir_global(prm, si, x, y, z):
+    if prm[si, P_TILT] != 0.0:
         r = P_R
         return (
-            prm[r] * x + prm[r + 3] * y + prm[r + 6] * z,
-            prm[r + 1] * x + prm[r + 4] * y + prm[r + 7] * z,
-            prm[r + 2] * x + prm[r + 5] * y + prm[r + 8] * z,
+            prm[si, r] * x + prm[si, r + 3] * y + prm[si, r + 6] * z,
+            prm[si, r + 1] * x + prm[si, r + 4] * y + prm[si, r + 7] * z,
+            prm[si, r + 2] * x + prm[si, r + 5] * y + prm[si, r + 8] * z,
         )
     return x, y, z
 
 
-@njit(cache=True, inline="always")
-def _pos_global(prm, x, y, z):
-    gx, gy, gz = _dir_global(prm, x, y, z)
-    return gx + prm[P_DX], gy + prm[P_DY], gz + prm[P_Z]
+@njit(cache=True, inline="always", error_model="numpy")
+def _pos_global(prm, si, x, y, z):
+    gx, gy, gz = _dir_global(prm, si, x, y, z)
+    return gx + prm[si, P_DX], gy + prm[si, P_DY], gz + prm[si, P_Z]
 
 
-@njit(cache=True)
-def _surface_f(kind, prm, aux, x, y, z):
+@njit(cache=True, error_model="numpy")
+def _surface_f(kind, prm, si, aux, x, y, z):
     """Signed distance-like function: local z minus sag (negative before the surface)."""
-    lx, ly, lz = _to_local(prm, x, y, z)
-    s, _, _, ok = sag_grad(kind, prm, aux, lx, ly)
+    lx, ly, lz = _to_local(prm, si, x, y, z)
+    s, _, _, ok = sag_grad(kind, prm, si, aux, lx, ly)
     return lz - s, ok
 
 
-@njit(cache=True)
-def grin_propagate(g, kind, prm, aux, x, y, z, dx, dy, dz):
+@njit(cache=True, error_model="numpy")
+def grin_propagate(g, gi, kind, prm, si, aux, x, y, z, dx, dy, dz):
     """Integrate a ray through a GRIN medium until it meets the next surface.
 
     Returns (x, y, z, dx, dy, dz, opl, status) in the global frame; the crossing is refined
     by bisection on the last step's length to 1e-12 mm.
     """
-    h = g[G_STEP]
-    n = grin_index(g, x, y, z)
+    h = g[gi, G_STEP]
+    n = grin_index(g, gi, x, y, z)
     tx = n * dx
     ty = n * dy
     tz = n * dz
     opl = 0.0
-    f0, ok = _surface_f(kind, prm, aux, x, y, z)
+    f0, ok = _surface_f(kind, prm, si, aux, x, y, z)
     if not ok:
         return x, y, z, dx, dy, dz, opl, MISSED
     sgn0 = 1.0 if f0 > 0.0 else -1.0
     for _ in range(MAX_GRIN_STEPS):
-        nx_, ny_, nz_, ntx, nty, ntz, dopl = _grin_step(g, x, y, z, tx, ty, tz, h)
-        f1, ok1 = _surface_f(kind, prm, aux, nx_, ny_, nz_)
+        nx_, ny_, nz_, ntx, nty, ntz, dopl = _grin_step(g, gi, x, y, z, tx, ty, tz, h)
+        f1, ok1 = _surface_f(kind, prm, si, aux, nx_, ny_, nz_)
         if ok1 and f1 * sgn0 <= 0.0:
             lo = 0.0
             hi = h
             for _ in range(80):
                 mid = 0.5 * (lo + hi)
-                mx, my, mz, _, _, _, _ = _grin_step(g, x, y, z, tx, ty, tz, mid)
-                fm, okm = _surface_f(kind, prm, aux, mx, my, mz)
+                mx, my, mz, _, _, _, _ = _grin_step(g, gi, x, y, z, tx, ty, tz, mid)
+                fm, okm = _surface_f(kind, prm, si, aux, mx, my, mz)
                 if okm and fm * sgn0 > 0.0:
                     lo = mid
                 else:
                     hi = mid
                 if (hi - lo) * n < GRIN_TOL_MM:
                     break
-            x, y, z, tx, ty, tz, dopl = _grin_step(g, x, y, z, tx, ty, tz, hi)
+            x, y, z, tx, ty, tz, dopl = _grin_step(g, gi, x, y, z, tx, ty, tz, hi)
             opl += dopl
             tn = math.sqrt(tx * tx + ty * ty + tz * tz)
             return x, y, z, tx / tn, ty / tn, tz / tn, opl, ALIVE
-        if not ok1 and abs(nz_ - prm[P_Z]) > 1e3:
+        if not ok1 and abs(nz_ - prm[si, P_Z]) > 1e3:
             break
         x, y, z, tx, ty, tz = nx_, ny_, nz_, ntx, nty, ntz
         opl += dopl
@@ -544,32 +544,34 @@ def grin_propagate(g, kind, prm, aux, x, y, z, dx, dy, dz):
 
 
 # ============================================================================ the trace
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _trace_one(kinds, params, aux, n_med, grin, start, stop, px, py, pz, dx, dy, dz, opl,
                rec, ray):
     """Trace one ray through surfaces [start, stop). Returns the new state and status."""
     status = ALIVE
+    prm = params
+    g = grin
     for s in range(start, stop):
-        prm = params[s]
+        si = s
+        gi = s
         kind = kinds[s]
-        g = grin[s]
-        if g[G_FLAG] != 0.0:
+        if g[gi, G_FLAG] != 0.0:
             gx_, gy_, gz_, gdx, gdy, gdz, gopl, st = grin_propagate(
-                g, kind, prm, aux, px, py, pz, dx, dy, dz
+                g, gi, kind, prm, si, aux, px, py, pz, dx, dy, dz
             )
             opl += gopl
             px, py, pz, dx, dy, dz = gx_, gy_, gz_, gdx, gdy, gdz
             if st != ALIVE:
                 status = st
                 break
-            n1 = grin_index(g, px, py, pz)
-            hx, hy, hz = _to_local(prm, px, py, pz)
-            ldx, ldy, ldz = _dir_local(prm, dx, dy, dz)
+            n1 = grin_index(g, gi, px, py, pz)
+            hx, hy, hz = _to_local(prm, si, px, py, pz)
+            ldx, ldy, ldz = _dir_local(prm, si, dx, dy, dz)
         else:
             n1 = n_med[s]
-            lx, ly, lz = _to_local(prm, px, py, pz)
-            ldx, ldy, ldz = _dir_local(prm, dx, dy, dz)
-            t, ok = intersect(kind, prm, aux, lx, ly, lz, ldx, ldy, ldz)
+            lx, ly, lz = _to_local(prm, si, px, py, pz)
+            ldx, ldy, ldz = _dir_local(prm, si, dx, dy, dz)
+            t, ok = intersect(kind, prm, si, aux, lx, ly, lz, ldx, ldy, ldz)
             if not ok or not math.isfinite(t):
                 status = MISSED
                 break
@@ -577,22 +579,21 @@ def _trace_one(kinds, params, aux, n_med, grin, start, stop, px, py, pz, dx, dy,
             hy = ly + t * ldy
             hz = lz + t * ldz
             opl += n1 * t
-            px, py, pz = _pos_global(prm, hx, hy, hz)
+            px, py, pz = _pos_global(prm, si, hx, hy, hz)
         if rec.shape[0] > 0:
             rec[s, 0, ray] = px
             rec[s, 1, ray] = py
             rec[s, 2, ray] = pz
-        if hx * hx + hy * hy > prm[P_SD] * prm[P_SD]:
+        if hx * hx + hy * hy > prm[si, P_SD] * prm[si, P_SD]:
             status = VIGNETTED
             break
-        inter = prm[P_INTER]
+        inter = prm[si, P_INTER]
         if inter == I_IMAGE:
             break
         if inter == I_PASS:
             continue
-        g2 = grin[s + 1]
-        if g2[G_FLAG] != 0.0:
-            n2 = grin_index(g2, px, py, pz)
+        if g[s + 1, G_FLAG] != 0.0:
+            n2 = grin_index(g, s + 1, px, py, pz)
         else:
             n2 = n_med[s + 1]
         if kind == K_IDEAL:
@@ -600,22 +601,37 @@ def _trace_one(kinds, params, aux, n_med, grin, start, stop, px, py, pz, dx, dy,
             if ldz == 0.0:
                 status = MISSED
                 break
-            u = ldx / ldz - (prm[P_PXX] * hx + prm[P_PXY] * hy)
-            v = ldy / ldz - (prm[P_PXY] * hx + prm[P_PYY] * hy)
+            u = ldx / ldz - (prm[si, P_PXX] * hx + prm[si, P_PXY] * hy)
+            v = ldy / ldz - (prm[si, P_PXY] * hx + prm[si, P_PYY] * hy)
             sz = 1.0 if ldz > 0.0 else -1.0
             nn = math.sqrt(u * u + v * v + 1.0)
             ndx, ndy, ndz = sz * u / nn, sz * v / nn, sz / nn
-            opl -= 0.5 * n1 * (prm[P_PXX] * hx * hx + 2.0 * prm[P_PXY] * hx * hy
-                               + prm[P_PYY] * hy * hy)
+            opl -= 0.5 * n1 * (prm[si, P_PXX] * hx * hx + 2.0 * prm[si, P_PXY] * hx * hy
+                               + prm[si, P_PYY] * hy * hy)
         else:
-            _, gxs, gys, okn = sag_grad(kind, prm, aux, hx, hy)
-            if not okn:
-                status = MISSED
-                break
-            inv = 1.0 / math.sqrt(gxs * gxs + gys * gys + 1.0)
-            nxv = -gxs * inv
-            nyv = -gys * inv
-            nzv = inv
+            if kind == K_CONIC:
+                # implicit-surface gradient: no second square root, valid up to the rim
+                c = prm[si, P_C]
+                nxv = -c * hx
+                nyv = -c * hy
+                nzv = 1.0 - c * (1.0 + prm[si, P_K]) * hz
+                inv = 1.0 / math.sqrt(nxv * nxv + nyv * nyv + nzv * nzv)
+                nxv *= inv
+                nyv *= inv
+                nzv *= inv
+            elif kind == K_PLANE:
+                nxv = 0.0
+                nyv = 0.0
+                nzv = 1.0
+            else:
+                _, gxs, gys, okn = sag_grad(kind, prm, si, aux, hx, hy)
+                if not okn:
+                    status = MISSED
+                    break
+                inv = 1.0 / math.sqrt(gxs * gxs + gys * gys + 1.0)
+                nxv = -gxs * inv
+                nyv = -gys * inv
+                nzv = inv
             cosi = ldx * nxv + ldy * nyv + ldz * nzv
             if inter == I_REFLECT:
                 ndx = ldx - 2.0 * cosi * nxv
@@ -637,11 +653,11 @@ def _trace_one(kinds, params, aux, n_med, grin, start, stop, px, py, pz, dx, dy,
             ndx /= nn
             ndy /= nn
             ndz /= nn
-        dx, dy, dz = _dir_global(prm, ndx, ndy, ndz)
+        dx, dy, dz = _dir_global(prm, si, ndx, ndy, ndz)
     return px, py, pz, dx, dy, dz, opl, status
 
 
-@njit(parallel=True, cache=True)
+@njit(parallel=True, cache=True, error_model="numpy")
 def trace_kernel(kinds, params, aux, n_med, grin, start, stop, pos, dirs, opl, status, rec):
     """Trace every ALIVE ray of (pos, dirs) in place through surfaces [start, stop).
 
@@ -671,15 +687,18 @@ def trace_kernel(kinds, params, aux, n_med, grin, start, stop, pos, dirs, opl, s
         status[i] = st
 
 
-@njit(parallel=True, cache=True)
-def sag_grad_many(kind, prm, aux, x, y):
-    """Vectorised sag and gradient (NaN where undefined — for maps and tests, not the tracer)."""
+@njit(parallel=True, cache=True, error_model="numpy")
+def sag_grad_many(kind, prm, si, aux, x, y):
+    """Vectorised sag and gradient (NaN where undefined — for maps and tests, not the tracer).
+
+    ``prm`` is a 2-D parameter table and ``si`` the row of the surface.
+    """
     n = x.shape[0]
     z = np.empty(n)
     gx = np.empty(n)
     gy = np.empty(n)
     for i in prange(n):
-        a, b, c, ok = sag_grad(kind, prm, aux, x[i], y[i])
+        a, b, c, ok = sag_grad(kind, prm, si, aux, x[i], y[i])
         if ok:
             z[i] = a
             gx[i] = b

@@ -67,8 +67,8 @@ class Surface:
         prm = prm.copy()
         prm[K.P_AUX] = 0
         prm[K.P_NAUX] = aux.size
-        z, gx, gy = K.sag_grad_many(kind, prm, np.ascontiguousarray(aux, dtype=np.float64),
-                                    x, y)
+        z, gx, gy = K.sag_grad_many(kind, prm[None, :], 0,
+                                    np.ascontiguousarray(aux, dtype=np.float64), x, y)
         shape = np.shape(x_mm)
         return z.reshape(shape), gx.reshape(shape), gy.reshape(shape)
 

@@ -1,0 +1,133 @@
+"""Trace-kernel benchmark: throughput beside a bare numba ceiling, and cost against error.
+
+    python benchmarks/optics_trace.py [--quick] [--out docs/bench]
+
+1. Throughput: 1,000,000 on-axis collimated rays through the Escudero-Sanz eye (6 surfaces
+   incl. stop and retina) and dgauss.50mm (12 surfaces), interleaved with the ceiling kernel
+   (one sphere intersection + refraction per surface, benchmarks/optics_ceiling.py), so the
+   ratio is measured under the same machine load.
+2. Cost against error: RMS spot radius from N rays against a 16M-ray reference, for the
+   fibonacci, sobol and random pupil patterns; table + PNG.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).parent))
+
+from optics_ceiling import sphere_refract  # noqa: E402
+
+from vrr_clinic.optics import kernel as K  # noqa: E402
+from vrr_clinic.optics.bench import system_for_bench  # noqa: E402
+from vrr_clinic.optics.rays import RayBundle  # noqa: E402
+from vrr_clinic.optics.sampling import disk_points  # noqa: E402
+
+
+def throughput(eye, lens, n, repeats):
+    sys_, wl, z0, rad = system_for_bench(eye, lens, 4.0 if lens is None else None)
+    x, y = disk_points(n, rad)
+    base = RayBundle.collimated(x, y, z0, wavelength_nm=wl)
+    arrays = sys_.pack(wl)
+    ns = len(sys_.interfaces)
+    rec = np.zeros((0, 3, 0))
+    p0, d0 = base.pos.copy(), base.dir.copy()
+    sphere_refract(p0[:, :10].copy(), d0[:, :10].copy(), 1 / 7.8, 1.0, 1.0, ns)
+    b = base.copy()
+    K.trace_kernel(*arrays, 0, ns, b.pos, b.dir, b.opl_mm, b.status, rec)
+    tc, tt = [], []
+    for _ in range(repeats):
+        p, d = p0.copy(), d0.copy()
+        t = time.perf_counter()
+        sphere_refract(p, d, 1 / 7.8, 1.0, 1.0, ns)
+        tc.append(time.perf_counter() - t)
+        b = base.copy()
+        t = time.perf_counter()
+        K.trace_kernel(*arrays, 0, ns, b.pos, b.dir, b.opl_mm, b.status, rec)
+        tt.append(time.perf_counter() - t)
+    return {
+        "system": sys_.name, "rays": n, "surfaces": ns,
+        "trace_s_median": statistics.median(tt), "trace_s_min": min(tt),
+        "ceiling_s_median": statistics.median(tc), "ceiling_s_min": min(tc),
+        "intersections_per_s_median": n * ns / statistics.median(tt),
+        "intersections_per_s_best": n * ns / min(tt),
+        "ceiling_intersections_per_s_best": n * ns / min(tc),
+        "ratio_to_ceiling_median": statistics.median(np.array(tt) / np.array(tc)),
+        "alive": int((b.status == K.ALIVE).sum()),
+    }
+
+
+def rms_um(sys_, wl, z0, n, rad, pattern, seed=0):
+    x, y = disk_points(n, rad, pattern, seed)
+    b = sys_.trace(RayBundle.collimated(x, y, z0, wavelength_nm=wl))
+    a = b.alive
+    px, py = b.pos[0, a], b.pos[1, a]
+    return 1000 * float(np.sqrt(np.mean((px - px.mean()) ** 2 + (py - py.mean()) ** 2)))
+
+
+def cost_vs_error(quick: bool):
+    sys_, wl, z0, rad = system_for_bench("escudero-sanz", None, 4.0)
+    n_ref = 4_000_000 if quick else 16_000_000
+    ref = rms_um(sys_, wl, z0, n_ref, rad, "fibonacci")
+    rows = []
+    for n in (1_000, 4_000, 16_000, 64_000, 256_000, 1_000_000):
+        for pattern in ("fibonacci", "sobol", "random"):
+            seeds = range(3 if pattern != "fibonacci" else 1)
+            errs, ts = [], []
+            for s in seeds:
+                t = time.perf_counter()
+                v = rms_um(sys_, wl, z0, n, rad, pattern, s)
+                ts.append(time.perf_counter() - t)
+                errs.append(abs(v - ref) / ref)
+            rows.append({"rays": n, "pattern": pattern, "rel_error": float(np.mean(errs)),
+                         "seconds": statistics.median(ts)})
+    return ref, n_ref, rows
+
+
+def plot(rows, path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 4), dpi=120)
+    for pattern in ("fibonacci", "sobol", "random"):
+        r = [x for x in rows if x["pattern"] == pattern]
+        ax.loglog([x["seconds"] for x in r], [max(x["rel_error"], 1e-9) for x in r], "o-",
+                  label=pattern)
+    ax.set_xlabel("trace time (s)")
+    ax.set_ylabel("relative error of RMS spot radius")
+    ax.set_title("Escudero-Sanz eye, 4 mm pupil: cost against error")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--out", default="docs")
+    a = ap.parse_args()
+    reps = 5 if a.quick else 15
+    res = {"throughput": [throughput("escudero-sanz", None, 1_000_000, reps),
+                          throughput(None, "dgauss.50mm", 1_000_000, reps)]}
+    ref, n_ref, rows = cost_vs_error(a.quick)
+    res["rms_reference_um"] = ref
+    res["reference_rays"] = n_ref
+    res["cost_vs_error"] = rows
+    out = Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    plot(rows, out / "bench_trace_cost_error.png")
+    print(json.dumps(res, indent=1))
+
+
+if __name__ == "__main__":
+    main()
