@@ -657,8 +657,7 @@ def _trace_one(kinds, params, aux, n_med, grin, start, stop, px, py, pz, dx, dy,
     return px, py, pz, dx, dy, dz, opl, status
 
 
-@njit(parallel=True, cache=True, error_model="numpy")
-def trace_kernel(kinds, params, aux, n_med, grin, start, stop, pos, dirs, opl, status, rec):
+def _trace_loop(kinds, params, aux, n_med, grin, start, stop, pos, dirs, opl, status, rec):
     """Trace every ALIVE ray of (pos, dirs) in place through surfaces [start, stop).
 
     ``pos``, ``dirs``: (3, N) float64; ``opl`` (N,), ``status`` (N,) uint8 are updated.
@@ -685,6 +684,20 @@ def trace_kernel(kinds, params, aux, n_med, grin, start, stop, pos, dirs, opl, s
             dirs[2, i] = dz
             opl[i] = o
         status[i] = st
+
+
+
+_trace_parallel = njit(parallel=True, cache=True, error_model="numpy")(_trace_loop)
+_trace_serial = njit(parallel=False, cache=True, error_model="numpy")(_trace_loop)
+
+#: below this many rays the serial kernel wins (thread wake-up costs more than it saves)
+PARALLEL_MIN_RAYS = 8192
+
+
+def trace_kernel(kinds, params, aux, n_med, grin, start, stop, pos, dirs, opl, status, rec):
+    """Trace in place (see :func:`_trace_loop`); parallel over rays for large bundles."""
+    fn = _trace_parallel if pos.shape[1] >= PARALLEL_MIN_RAYS else _trace_serial
+    fn(kinds, params, aux, n_med, grin, start, stop, pos, dirs, opl, status, rec)
 
 
 @njit(parallel=True, cache=True, error_model="numpy")

@@ -392,3 +392,96 @@ def plane_stop(semi_diameter_mm: float = math.inf, thickness_mm: float = 0.0,
     """A plane aperture stop."""
     return Interface(Plane(), thickness_mm, medium_after, semi_diameter_mm, stop=True,
                      interaction="pass", name=name)
+
+
+def _negated(surface: Surface) -> Surface:
+    """The same shape seen from the other side (sag negated) for quadrics and planes."""
+    from .surfaces import Biconic, Conic
+
+    if isinstance(surface, Plane | IdealLens):
+        return surface
+    if isinstance(surface, Conic):
+        return Conic(-surface.radius_mm if surface.radius_mm else 0.0, surface.conic)
+    if isinstance(surface, Biconic):
+        return Biconic(-surface.radius_x_mm, -surface.radius_y_mm, surface.conic_x,
+                       surface.conic_y, surface.axis_deg)
+    raise ValueError(f"cannot reverse a {type(surface).__name__} surface")
+
+
+def reversed_system(system: SequentialSystem, include_image: bool = False) -> SequentialSystem:
+    """The system traced backwards (image side first), mirrored z → −z.
+
+    Interface j of the result is interface m−1−j of ``system`` (m = number of interfaces
+    before the image surface), with negated sag; a point (x, y, z) of the original frame is
+    (x, y, −z) in the reversed frame. With ``include_image`` the original image surface
+    becomes a plain first ``pass`` surface (the film / retina the rays start from).
+    Quadric and plane surfaces and homogeneous media only (no GRIN).
+    """
+    ifs = list(system.interfaces)
+    image = None
+    if ifs[-1].interaction == "image":
+        image = ifs.pop()
+    media = system.media()[: len(ifs) + 1]
+    if any(isinstance(m, GradientIndex) for m in media):
+        raise ValueError("reversing gradient-index media is not supported")
+    zv = list(system.vertex_z_mm[: len(ifs)])
+    m = len(ifs)
+    out = []
+    for j in range(m):
+        src = ifs[m - 1 - j]
+        thick = (zv[m - 1 - j] - zv[m - 2 - j]) if j < m - 1 else 0.0
+        out.append(replace(src, surface=_negated(src.surface), thickness_mm=thick,
+                           medium_after=media[m - 1 - j],
+                           decenter_mm=src.decenter_mm,
+                           tilt_deg=(-src.tilt_deg[0], -src.tilt_deg[1])))
+    z_first = -zv[m - 1]
+    medium_before = media[m]
+    if include_image and image is not None:
+        z_img = system.vertex_z_mm[-1]
+        first = replace(image, surface=_negated(image.surface), interaction="pass",
+                        thickness_mm=z_img - zv[m - 1], medium_after=medium_before,
+                        stop=False)
+        out.insert(0, first)
+        z_first = -z_img
+    return SequentialSystem(tuple(out), medium_before, z_first, system.name + " (reversed)")
+
+
+def thick_lens(system: SequentialSystem, wavelength_nm: float, height_mm: float | None = None
+               ) -> dict[str, float]:
+    """pbrt-style thick-lens approximation from two real rays (one from each side).
+
+    A ray parallel to the axis at ``height_mm`` (default 1 % of the first clear radius, or
+    0.1 mm) is traced through the lens; its exit ray's axis crossing is the focal point and
+    its crossing with the entering ray's line the principal plane. Returns global z (mm) of
+    the front/rear focal points and principal planes, and the focal lengths.
+    """
+    from .rays import RayBundle
+
+    ifs = system.interfaces
+    n_img = len(ifs) - (1 if ifs[-1].interaction == "image" else 0)
+    sd = next((i.semi_diameter_mm for i in ifs if math.isfinite(i.semi_diameter_mm)), 10.0)
+    h = height_mm if height_mm is not None else max(min(0.01 * sd, 0.1), 1e-4)
+
+    def focus_and_principal(sys_: SequentialSystem, stop: int) -> tuple[float, float]:
+        z0 = sys_.z_first_mm - 1.0
+        b = RayBundle.collimated(np.array([0.0]), np.array([h]), z0, wavelength_nm=wavelength_nm)
+        out = sys_.trace(b, stop=stop)
+        if out.status[0] != K.ALIVE:
+            raise ValueError("thick-lens ray did not pass the lens; use a smaller height")
+        p, d = out.pos[:, 0], out.dir[:, 0]
+        t_f = -p[1] / d[1]
+        z_focus = p[2] + t_f * d[2]
+        t_p = (h - p[1]) / d[1]
+        z_princ = p[2] + t_p * d[2]
+        return float(z_focus), float(z_princ)
+
+    # the aperture stop must not clip the probe rays: open it for this analysis
+    open_sys = SequentialSystem(tuple(replace(i, semi_diameter_mm=math.inf)
+                                      for i in ifs[:n_img]), system.medium_before,
+                                system.z_first_mm, system.name)
+    rf, rp = focus_and_principal(open_sys, n_img)
+    rev = reversed_system(open_sys)
+    ff, fp = focus_and_principal(rev, n_img)
+    return {"rear_focal_z_mm": rf, "rear_principal_z_mm": rp, "front_focal_z_mm": -ff,
+            "front_principal_z_mm": -fp, "rear_focal_length_mm": rf - rp,
+            "front_focal_length_mm": (-fp) - (-ff)}

@@ -1,0 +1,618 @@
+"""Geometric point-spread functions and the geometric Strehl ratio.
+
+The founding paper's method: shower the eye with rays from a point (parallel rays for a
+distant point), record where they land on the retina as a 2-D histogram, and rate the
+histogram by its peak relative to the diffraction-limited peak — the *geometric Strehl
+ratio* (see ``docs/psf-refraction.md`` for the precise definition and the bin).
+
+Pipeline of :func:`geometric_psf`:
+
+1. **Launch** (:func:`pupil_launch`). The pupil is sampled in *normalised iris
+   coordinates*: a point (u, v) of the unit disc is mapped linearly onto the plane in front of
+   the eye (the spectacle plane when there is a correction) so that, to first order, the ray
+   reaches the iris at ``centre + r_iris · (u, v)``. The map (chief ray and 2×2 Jacobian) is
+   found by tracing a few rays, so it includes a spectacle cylinder, a decentred pupil and
+   oblique fields. A margin (largest normalised radius that still passes the iris, found by
+   bisection on 24 azimuths) makes the sampled disc cover the real pupil; the iris clips the
+   rest. Every sample carries the same area weight (times the Stiles–Crawford factor when
+   asked), so the sample is a uniform low-discrepancy sample of the real pupil.
+2. **Trace** through the lead's sequential kernel (correction lens + eye).
+3. **Histogram** (numba, parallel): retina hits are projected on the retina's tangent plane at
+   the (weighted) centroid and binned on a square grid whose centre pixel is centred on the
+   centroid. Two half-histograms (even and odd sample index) are kept for the error estimate.
+
+Retinal position → visual angle: angles are retinal distances divided by the distance from
+the eye's posterior nodal point N' to the retina (paraxial, eye without correction, at the
+reference wavelength of the PSF). This is the eye's own visual angle: a spectacle
+magnification is *not* folded into the scale, so a PSF's angular scale does not change with
+the correction. The PSF array is indexed ``[row, col]`` with ``col`` increasing toward
+retinal +x and ``row`` toward retinal +y; shown with ``origin="upper"`` it appears as the
+patient perceives the blur (columns to the patient's right, rows downward).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from functools import lru_cache
+from pathlib import Path
+
+import numba
+import numpy as np
+
+from ..errors import UserError, atomic_path
+from .correction import Correction
+from .rays import ALIVE, RayBundle
+from . import psf_kernels as PK
+from .sampling import PATTERNS, disk_points
+
+__all__ = ["PSFResult", "geometric_psf", "airy_bin_fraction", "pupil_launch", "Launch",
+           "retina_scale_mm_per_rad", "MAX_SIZE_PX", "DEFAULT_BIN_ARCMIN"]
+
+ARCMIN_PER_RAD = 180.0 * 60.0 / math.pi
+DEFAULT_BIN_ARCMIN = 0.25
+MAX_SIZE_PX = 1025
+CHUNK_RAYS = 2_000_000
+N_AZIMUTHS = 24
+
+
+# =============================================================================== Airy
+def _airy_radial(theta_rad, radius_mm, wavelength_nm, apod_rho=None, nr=400):
+    """Diffraction-limited PSF per steradian of a circular pupil (energy 1), optionally with
+    a Stiles–Crawford amplitude apodisation sqrt(10^(−ρ r²))."""
+    lam = wavelength_nm * 1e-6  # mm
+    th = np.asarray(theta_rad, dtype=np.float64)
+    if apod_rho is None:
+        from scipy.special import j1
+
+        v = 2.0 * math.pi * radius_mm * th / lam
+        with np.errstate(invalid="ignore", divide="ignore"):
+            f = np.where(v == 0, 1.0, 2.0 * j1(v) / np.where(v == 0, 1.0, v))
+        return math.pi * radius_mm**2 / lam**2 * f * f
+    from scipy.special import j0
+
+    x, wq = np.polynomial.legendre.leggauss(nr)
+    r = 0.5 * radius_mm * (x + 1.0)
+    wr = 0.5 * radius_mm * wq
+    amp = np.sqrt(10.0 ** (-apod_rho * r * r))
+    power = float(np.sum(wr * amp * amp * 2.0 * math.pi * r))
+    k = 2.0 * math.pi / lam
+    flat = th.ravel()
+    out = np.empty(flat.size)
+    for s in range(0, flat.size, 2048):
+        t = flat[s:s + 2048]
+        field_ = (j0(k * np.outer(t, r)) * (amp * 2.0 * math.pi * r * wr)).sum(axis=1)
+        out[s:s + 2048] = field_ * field_ / (lam * lam * power)
+    return out.reshape(th.shape)
+
+
+@lru_cache(maxsize=512)
+def airy_bin_fraction(pupil_mm: float, wavelength_nm: float, bin_arcmin: float,
+                      stiles_crawford: bool = False) -> float:
+    """Fraction of the diffraction-limited PSF's energy in the square bin of side
+    ``bin_arcmin`` centred on its peak (Gauss–Legendre over the bin, panels per Airy ring).
+
+    With ``stiles_crawford`` the pupil is apodised by the Stiles–Crawford factor
+    (amplitude sqrt(10^(−0.05 r²))), the same apodisation as the geometric PSF.
+    """
+    from .photometry import SCE_RHO_PER_MM2
+
+    b = bin_arcmin / ARCMIN_PER_RAD
+    lam = wavelength_nm * 1e-6
+    ring = lam / pupil_mm  # angular ring spacing (rad)
+    panels = max(1, int(math.ceil(0.5 * b / ring * 2)))
+    xg, wg = np.polynomial.legendre.leggauss(24)
+    edges = np.linspace(0.0, 0.5 * b, panels + 1)
+    nodes = []
+    weights = []
+    for a0, a1 in zip(edges[:-1], edges[1:], strict=True):
+        nodes.append(0.5 * (a1 - a0) * xg + 0.5 * (a1 + a0))
+        weights.append(0.5 * (a1 - a0) * wg)
+    t = np.concatenate(nodes)
+    w = np.concatenate(weights)
+    tx, ty = np.meshgrid(t, t)
+    rho = SCE_RHO_PER_MM2 if stiles_crawford else None
+    val = _airy_radial(np.hypot(tx, ty), 0.5 * pupil_mm, wavelength_nm, rho)
+    return float(4.0 * (w[:, None] * w[None, :] * val).sum())  # 4 quadrants
+
+
+# =============================================================================== launch
+@dataclass(frozen=True)
+class Launch:
+    """Affine map from normalised iris coordinates to rays in front of the eye.
+
+    A unit-disc sample (u, v) becomes the ray through ``h0 + lmat @ (u, v)`` on the plane
+    ``z_plane_mm``; ``margin`` is the sampled radius in unit-disc units (≥ the real pupil).
+    """
+
+    z_plane_mm: float
+    h0: tuple[float, float]
+    lmat: np.ndarray
+    margin: float
+    point_mm: tuple[float, float, float] | None
+    tangent: tuple[float, float]
+    stop_index: int
+    r_iris_mm: float
+
+    def rays(self, u: np.ndarray, v: np.ndarray, wavelength_nm: float) -> RayBundle:
+        n = u.size
+        pos = np.empty((3, n))
+        dirs = np.empty((3, n))
+        pt = self.point_mm or (0.0, 0.0, 0.0)
+        fn = PK.launch_par if n >= PK.PARALLEL_MIN else PK.launch_ser
+        fn(np.ascontiguousarray(u, dtype=np.float64),
+                       np.ascontiguousarray(v, dtype=np.float64), self.h0[0], self.h0[1],
+                       self.lmat[0, 0], self.lmat[0, 1], self.lmat[1, 0], self.lmat[1, 1],
+                       self.point_mm is not None, self.tangent[0], self.tangent[1],
+                       pt[0], pt[1], pt[2], self.z_plane_mm, pos, dirs)
+        return _bundle(pos, dirs, wavelength_nm)
+
+
+def _bundle(pos: np.ndarray, dirs: np.ndarray, wavelength_nm: float) -> RayBundle:
+    """A RayBundle from arrays already finite, unit and contiguous (skips the O(N) checks of
+    ``RayBundle.__post_init__``, which cost more than the histogram for 10⁶ rays)."""
+    b = RayBundle.__new__(RayBundle)
+    n = pos.shape[1]
+    b.pos = pos
+    b.dir = dirs
+    b.wavelength_nm = np.full(n, float(wavelength_nm))
+    b.weight = np.ones(n)
+    b.opl_mm = np.zeros(n)
+    b.status = np.zeros(n, dtype=np.uint8)
+    return b
+
+
+def _iris_hits(system, stop: int, pts_h: np.ndarray, z_plane: float, tangent, point,
+               wavelength_nm: float):
+    """Positions at the iris plane (and alive flags) of rays through points ``pts_h`` (2, n)
+    of the plane ``z_plane``."""
+    n = pts_h.shape[1]
+    pos = np.empty((3, n))
+    dirs = np.empty((3, n))
+    pt = point or (0.0, 0.0, 0.0)
+    PK.launch_ser(np.ascontiguousarray(pts_h[0]), np.ascontiguousarray(pts_h[1]), 0.0, 0.0,
+                   1.0, 0.0, 0.0, 1.0, point is not None, tangent[0], tangent[1], pt[0], pt[1],
+                   pt[2], z_plane, pos, dirs)
+    b = system.trace(_bundle(pos, dirs, wavelength_nm), stop=stop + 1, in_place=True)
+    return b.pos[:2], b.status == ALIVE
+
+
+def pupil_launch(system, wavelength_nm: float, *, field_deg=(0.0, 0.0),
+                 object_distance_mm: float = math.inf, z_plane_mm: float | None = None,
+                 margin: float | None = None, pupil_hint_mm: float = 4.0) -> Launch:
+    """Find the ray launch that fills the iris of ``system`` (see the module docstring).
+
+    ``margin`` skips the boundary bisection (reuse one from an earlier launch).
+    """
+    stop = system.stop_index
+    if stop is None:
+        raise UserError("the optical system has no aperture stop (iris)")
+    itf = system.interfaces[stop]
+    r_iris = float(itf.semi_diameter_mm)
+    centre = np.array(itf.decenter_mm, dtype=np.float64)
+    z_plane = system.z_first_mm - 1.0 if z_plane_mm is None else z_plane_mm
+    if z_plane_mm is None and system.interfaces[0].surface.__class__.__name__ == "IdealLens":
+        z_plane = system.z_first_mm
+    tx, ty = math.tan(math.radians(field_deg[0])), math.tan(math.radians(field_deg[1]))
+    point = None
+    if math.isfinite(object_distance_mm):
+        d = object_distance_mm
+        point = (tx * d, ty * d, -d)
+        if -d >= z_plane:
+            raise UserError("the object must lie in front of the correction lens and the eye")
+    # initial guess: straight line aimed at the paraxial entrance pupil centre
+    try:
+        ep = system.paraxial(wavelength_nm).entrance_pupil
+        z_ep = system.z_first_mm + (ep.position_mm if ep else 3.0)
+        r_ep = 0.5 * ep.diameter_mm if ep else 0.5 * pupil_hint_mm
+    except ValueError:
+        z_ep, r_ep = 3.0, 0.5 * pupil_hint_mm
+    if point is None:
+        h0 = np.array([-tx * (z_ep - z_plane), -ty * (z_ep - z_plane)])
+    else:
+        f = (z_plane - point[2]) / (z_ep - point[2])
+        h0 = np.array([point[0] * (1 - f), point[1] * (1 - f)])
+    h0 = h0 + centre
+    step = max(1e-3, 0.5 * r_ep)
+    jac = np.eye(2) * (r_iris / max(r_ep, 1e-9))
+    for _ in range(4):  # Newton on the chief ray with secant Jacobian over half the pupil
+        pts = np.stack([h0, h0 + [step, 0], h0 - [step, 0], h0 + [0, step], h0 - [0, step]],
+                       axis=1)
+        q, ok = _iris_hits(system, stop, pts, z_plane, (tx, ty), point, wavelength_nm)
+        if not ok[0] or not np.isfinite(q).all():
+            raise UserError("no ray from the object reaches the iris; check the field angle "
+                            "and the correction")
+        if ok.all():
+            jac = np.column_stack([(q[:, 1] - q[:, 2]) / (2 * step),
+                                   (q[:, 3] - q[:, 4]) / (2 * step)])
+        err = q[:, 0] - centre
+        if np.hypot(*err) < 1e-9 * max(r_iris, 1.0):
+            break
+        h0 = h0 - np.linalg.solve(jac, err)
+    if abs(np.linalg.det(jac)) < 1e-12:
+        raise UserError("degenerate pupil imaging (the rays do not fill the iris)")
+    lmat = r_iris * np.linalg.inv(jac)
+    lau = Launch(z_plane, (float(h0[0]), float(h0[1])), lmat, 1.0, point, (tx, ty), stop, r_iris)
+    if margin is None:
+        margin = _pupil_margin(system, lau, wavelength_nm)
+    return Launch(z_plane, lau.h0, lmat, float(margin), point, (tx, ty), stop, r_iris)
+
+
+def _pupil_margin(system, lau: Launch, wavelength_nm: float) -> float:
+    """Largest normalised radius, over 24 azimuths, whose ray still passes the iris: two
+    traces of 24 × 64 radii (bracket, then refine), resolution ~1e-4, plus 2e-4."""
+    phi = np.arange(N_AZIMUTHS) * (2 * math.pi / N_AZIMUTHS)
+    c, s = np.cos(phi), np.sin(phi)
+    lo = np.full(N_AZIMUTHS, 0.7)
+    hi = np.full(N_AZIMUTHS, 1.3)
+    nr = 64
+    for _ in range(2):
+        t = np.linspace(0.0, 1.0, nr)
+        rad = lo[:, None] + (hi - lo)[:, None] * t[None, :]  # (az, nr)
+        b = lau.rays((rad * c[:, None]).ravel(), (rad * s[:, None]).ravel(), wavelength_nm)
+        b = system.trace(b, stop=lau.stop_index + 1, in_place=True)
+        ok = (b.status == ALIVE).reshape(N_AZIMUTHS, nr)
+        # last alive radius per azimuth (the pupil is star-shaped about the chief ray)
+        last = np.where(ok.any(axis=1), nr - 1 - np.argmax(ok[:, ::-1], axis=1), 0)
+        if np.any(last == nr - 1):  # still alive at the top: widen
+            hi = np.where(last == nr - 1, hi * 1.5, hi)
+            lo = np.where(last == nr - 1, rad[np.arange(N_AZIMUTHS), last], lo)
+            continue
+        step = (hi - lo) / (nr - 1)
+        lo, hi = rad[np.arange(N_AZIMUTHS), last], rad[np.arange(N_AZIMUTHS), last] + step
+    return float(hi.max() + 2e-4)
+
+
+# =============================================================================== scale
+def retina_scale_mm_per_rad(eye, wavelength_nm: float) -> float:
+    """Distance (mm) from the eye's posterior nodal point N' to the retina vertex: retinal
+    mm per radian of visual angle (paraxial, eye without correction)."""
+    sys_ = eye.system(wavelength_nm)
+    p = sys_.paraxial(wavelength_nm)
+    z_ret = float(sys_.vertex_z_mm[-1] - sys_.z_first_mm)
+    d = z_ret - float(p.rear_nodal_mm)
+    if not (d > 0 and math.isfinite(d)):
+        raise UserError("the eye's posterior nodal point is not in front of the retina")
+    return d
+
+
+# =============================================================================== result
+@dataclass
+class PSFResult:
+    """A geometric PSF (see :func:`geometric_psf`).
+
+    ``psf`` is (S, S) float64 summing to 1 over the grid, indexed [row = retinal +y,
+    col = retinal +x], the centre pixel (S // 2, S // 2) centred on the weighted centroid.
+    ``error_estimate`` is the estimated L1 error of ``psf`` (half the L1 distance of the
+    even- and odd-index half-sample PSFs); ``errors`` has the same for every figure.
+    """
+
+    psf: np.ndarray
+    arcmin_per_px: float
+    um_per_px: float
+    rgb: np.ndarray | None
+    geometric_strehl: float
+    bin_arcmin: float
+    rms_spot_arcmin: float
+    ee50_arcmin: float
+    rays_traced: int
+    rays_on_retina: int
+    error_estimate: float
+    seconds: float
+    peak_fraction: float = 0.0
+    airy_bin_fraction: float = 0.0
+    energy_in_grid: float = 1.0
+    centroid_mm: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    mm_per_rad: float = 0.0
+    wavelength_nm: float = 555.0
+    pupil_mm: float = 0.0
+    field_deg: tuple[float, float] = (0.0, 0.0)
+    polychromatic: bool = False
+    pattern: str = "fibonacci"
+    correction: str | None = None
+    errors: dict = field(default_factory=dict)
+
+    @property
+    def size_px(self) -> int:
+        return int(self.psf.shape[0])
+
+    def extent_arcmin(self) -> tuple[float, float, float, float]:
+        """(left, right, bottom, top) pixel-edge extent in arcmin, for ``imshow``."""
+        h = 0.5 * self.size_px * self.arcmin_per_px
+        return (-h, h, h, -h)
+
+    def summary(self) -> dict:
+        """The JSON figures of ``vrr psf``."""
+        return {"geometric_strehl": self.geometric_strehl, "bin_arcmin": self.bin_arcmin,
+                "rms_spot_arcmin": self.rms_spot_arcmin, "ee50_arcmin": self.ee50_arcmin,
+                "rays_traced": self.rays_traced, "rays_on_retina": self.rays_on_retina,
+                "seconds": self.seconds, "error_estimate": self.error_estimate,
+                "errors": self.errors, "peak_fraction": self.peak_fraction,
+                "airy_bin_fraction": self.airy_bin_fraction,
+                "energy_in_grid": self.energy_in_grid, "size_px": self.size_px,
+                "arcmin_per_px": self.arcmin_per_px, "um_per_px": self.um_per_px,
+                "wavelength_nm": None if self.polychromatic else self.wavelength_nm,
+                "polychromatic": self.polychromatic, "pupil_mm": self.pupil_mm,
+                "field_deg": list(self.field_deg), "pattern": self.pattern,
+                "correction": self.correction}
+
+    # -- files ----------------------------------------------------------------------------
+    def save(self, path: str | Path) -> Path:
+        """Write ``.exr`` (float32 channels) or ``.npz`` by the file suffix."""
+        p = Path(path)
+        suf = p.suffix.lower()
+        if suf == ".exr":
+            return self.save_exr(p)
+        if suf == ".npz":
+            return self.save_npz(p)
+        raise UserError(f"cannot write a PSF to {p.name!r}: use a .exr or .npz file name")
+
+    def _meta(self) -> dict:
+        return {k: v for k, v in self.summary().items() if not isinstance(v, (dict, list))}
+
+    def save_npz(self, path: str | Path) -> Path:
+        arrays = {"psf": self.psf}
+        if self.rgb is not None:
+            arrays["rgb"] = self.rgb
+        meta = {k: np.asarray(v if v is not None else np.nan) for k, v in self._meta().items()}
+        with atomic_path(path, suffix=".npz") as tmp:
+            with open(tmp, "wb") as fh:
+                np.savez_compressed(fh, **arrays, **meta)
+        return Path(path)
+
+    def save_exr(self, path: str | Path) -> Path:
+        import OpenEXR
+
+        # scale to a peak of 1 so that half-float viewers never overflow; the header keeps
+        # the factor back to the unit-sum PSF
+        peak = float(self.psf.max()) or 1.0
+        if self.rgb is not None:
+            peak = max(peak, float(self.rgb.max()))
+        chans = {"Y": np.ascontiguousarray(self.psf / peak, dtype=np.float32)}
+        if self.rgb is not None:
+            for name, ch in zip("RGB", self.rgb, strict=True):
+                chans[name] = np.ascontiguousarray(ch / peak, dtype=np.float32)
+        header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
+        for k, v in self._meta().items():
+            if isinstance(v, bool) or v is None:
+                header[f"vrr_{k}"] = str(v)
+            elif isinstance(v, (int, float, np.floating, np.integer)):
+                header[f"vrr_{k}"] = float(v)
+            else:
+                header[f"vrr_{k}"] = str(v)
+        header["vrr_unit_sum_scale"] = peak
+        with atomic_path(path, suffix=".exr") as tmp:
+            with OpenEXR.File(header, chans) as f:
+                f.write(str(tmp))
+        return Path(path)
+
+
+def load_psf_npz(path: str | Path) -> tuple[np.ndarray, dict]:
+    """(psf, metadata) from a PSF saved with :meth:`PSFResult.save_npz`."""
+    with np.load(path) as z:
+        psf = z["psf"]
+        meta = {k: z[k].item() for k in z.files if k not in ("psf", "rgb")}
+    return psf, meta
+
+
+# =============================================================================== the PSF
+@lru_cache(maxsize=6)
+def _unit_pattern(n: int, pattern: str, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    u, v = disk_points(n, 1.0, pattern, seed)
+    u = np.ascontiguousarray(u)
+    v = np.ascontiguousarray(v)
+    u.setflags(write=False)
+    v.setflags(write=False)
+    return u, v
+
+
+def _check_args(rays, bin_arcmin, wavelength_nm, pattern, size_px, field_deg,
+                object_distance_m):
+    if isinstance(rays, bool) or not isinstance(rays, (int, np.integer)) or rays < 2:
+        raise UserError(f"rays must be an integer >= 2, got {rays!r}")
+    if not (isinstance(bin_arcmin, (int, float)) and math.isfinite(bin_arcmin)
+            and 1e-4 <= bin_arcmin <= 60.0):
+        raise UserError(f"bin must be between 0.0001 and 60 arcmin, got {bin_arcmin!r}")
+    if not (math.isfinite(wavelength_nm) and 350.0 <= wavelength_nm <= 1100.0):
+        raise UserError(f"wavelength must be between 350 and 1100 nm, got {wavelength_nm:g}")
+    if pattern not in PATTERNS:
+        raise UserError(f"unknown sampling pattern {pattern!r}; choose from "
+                        f"{', '.join(PATTERNS)}")
+    if size_px is not None and not (isinstance(size_px, (int, np.integer)) and
+                                    3 <= size_px <= 8193):
+        raise UserError(f"size_px must be an integer between 3 and 8193, got {size_px!r}")
+    fx, fy = field_deg
+    if not (math.isfinite(fx) and math.isfinite(fy) and abs(fx) < 80 and abs(fy) < 80):
+        raise UserError(f"field angles must be finite and below 80 degrees, got {field_deg}")
+    if not (object_distance_m > 0):
+        raise UserError(f"object distance must be positive (m), got {object_distance_m}")
+
+
+def _tangent_basis(eye_sys, centroid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    ret = eye_sys.interfaces[-1]
+    x = centroid[0] - ret.decenter_mm[0]
+    y = centroid[1] - ret.decenter_mm[1]
+    n = np.asarray(ret.surface.normal(np.array([x]), np.array([y])))[:, 0]
+    if not np.isfinite(n).all():
+        n = np.array([0.0, 0.0, 1.0])
+    e1 = np.array([1.0, 0.0, 0.0]) - n[0] * n
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(n, e1)
+    return e1, e2
+
+
+def geometric_psf(eye, *, wavelength_nm: float = 555.0, rays: int = 200_000,
+                  correction: Correction | None = None, field_deg=(0.0, 0.0),
+                  bin_arcmin: float = DEFAULT_BIN_ARCMIN, size_px: int | None = None,
+                  polychromatic: bool = False, pattern: str = "fibonacci",
+                  stiles_crawford: bool = False, object_distance_m: float = math.inf,
+                  seed: int = 0, center_mm: tuple[float, float, float] | None = None
+                  ) -> PSFResult:
+    """Geometric PSF of ``eye`` (an :class:`~vrr_clinic.optics.eyes.Eye`; its ``pupil_mm``
+    is the entrance pupil) for a point at ``field_deg`` and ``object_distance_m``.
+
+    ``rays``: pupil samples (quality knob; error falls at least as N^-1/2 — see
+    ``docs/bench/psf-refraction.md``). ``bin_arcmin``: pixel pitch, also the geometric-Strehl
+    bin. ``size_px``: odd grid size (default: just large enough for every ray, at most
+    1025). ``polychromatic``: 400–700 nm every 10 nm, luminance PSF weighted by V(λ), plus an
+    ``rgb`` PSF per linear-sRGB channel; ``wavelength_nm`` then only sets the retinal scale.
+    ``stiles_crawford``: apodise the pupil with 10^(−0.05 r²). ``center_mm``: centre the grid
+    on this retina point instead of the centroid (for comparing PSFs on one grid).
+    """
+    t0 = time.perf_counter()
+    field_deg = (float(field_deg[0]), float(field_deg[1]))
+    _check_args(rays, bin_arcmin, wavelength_nm, pattern, size_px, field_deg,
+                object_distance_m)
+    rays = int(rays)
+    from .photometry import photopic_v, spectral_grid_nm, srgb_channel_weights, \
+        stiles_crawford as sce
+
+    if polychromatic:
+        wls = spectral_grid_nm()
+        lum_w = photopic_v(wls)
+        rgb_w = srgb_channel_weights(wls)
+    else:
+        wls = np.array([float(wavelength_nm)])
+        lum_w = np.ones(1)
+        rgb_w = None
+    eye_sys = eye.system(wavelength_nm)
+    sys_ = eye.system(wavelength_nm, correction=correction)
+    scale = retina_scale_mm_per_rad(eye, wavelength_nm)
+    z_plane = -correction.vertex_mm if correction is not None else -1.0
+    obj_mm = object_distance_m * 1000.0
+    lau = pupil_launch(sys_, wavelength_nm, field_deg=field_deg, object_distance_mm=obj_mm,
+                       z_plane_mm=z_plane, pupil_hint_mm=eye.pupil_mm)
+    if polychromatic:  # chromatic change of pupil imaging: widen the margin a little
+        lau = Launch(lau.z_plane_mm, lau.h0, lau.lmat, lau.margin * 1.005, lau.point_mm,
+                     lau.tangent, lau.stop_index, lau.r_iris_mm)
+    u_all, v_all = _unit_pattern(rays, pattern, seed)
+    u_all = u_all * lau.margin
+    v_all = v_all * lau.margin
+    r_ep = 0.5 * eye.pupil_mm
+    # ---- trace (per wavelength, in chunks); keep retina hits of alive rays
+    xs, ys, zs, ws, idx, lam_i = [], [], [], [], [], []
+    nw = len(wls)
+    for k, wl in enumerate(wls):
+        sel = np.arange(k, rays, nw) if nw > 1 else None
+        uk = u_all if sel is None else u_all[sel]
+        vk = v_all if sel is None else v_all[sel]
+        gidx = np.arange(rays) if sel is None else sel
+        for s in range(0, uk.size, CHUNK_RAYS):
+            uu, vv = uk[s:s + CHUNK_RAYS], vk[s:s + CHUNK_RAYS]
+            b = lau.rays(uu, vv, float(wl))
+            b = sys_.trace(b, in_place=True)
+            ok = b.status == ALIVE
+            xs.append(b.pos[0, ok])
+            ys.append(b.pos[1, ok])
+            zs.append(b.pos[2, ok])
+            w = np.full(int(ok.sum()), lum_w[k])
+            if stiles_crawford:
+                w = w * sce(np.hypot(uu[ok], vv[ok]) * r_ep)
+            ws.append(w)
+            idx.append(gidx[s:s + CHUNK_RAYS][ok])
+            lam_i.append(np.full(int(ok.sum()), k, dtype=np.int64))
+    if len(xs) == 1:
+        pos = np.stack([xs[0], ys[0], zs[0]])
+        w = ws[0]
+        gi = idx[0]
+        li = lam_i[0]
+    else:
+        pos = np.stack([np.concatenate(xs), np.concatenate(ys), np.concatenate(zs)])
+        w = np.concatenate(ws)
+        gi = np.concatenate(idx)
+        li = np.concatenate(lam_i)
+    n_ok = pos.shape[1]
+    if n_ok == 0:
+        raise UserError("no ray reached the retina (check the pupil, field and correction)")
+    use_w = bool(polychromatic or stiles_crawford)
+    status = np.zeros(n_ok, dtype=np.uint8)
+    pos = np.ascontiguousarray(pos)
+    w = np.ascontiguousarray(w, dtype=np.float64)
+    sw, sx, sy, sz, _ = _centroid_kernel(pos, status, w, use_w)
+    if not sw > 0:
+        raise UserError("the rays reaching the retina carry no weight")
+    centroid = np.array([sx, sy, sz]) / sw if center_mm is None else np.asarray(center_mm,
+                                                                                 float)
+    e1, e2 = _tangent_basis(eye_sys, centroid)
+    d1 = np.empty(n_ok)
+    d2 = np.empty(n_ok)
+    swr2, mx = _project_kernel(pos, status, w, use_w, centroid[0], centroid[1], centroid[2],
+                               e1, e2, d1, d2)
+    bin_mm = bin_arcmin / ARCMIN_PER_RAD * scale
+    if size_px is None:
+        half = min(int(math.ceil(mx / bin_mm + 0.5)) + 1, MAX_SIZE_PX // 2)
+    else:
+        half = (int(size_px) - 1) // 2 + (int(size_px) % 2 == 0)
+    par_w = w if use_w else np.ones(n_ok)
+    hist = np.zeros((2, 2 * half + 1, 2 * half + 1))
+    _hist_parity(d1, d2, par_w, gi, 1.0 / bin_mm, half, False, numba.get_num_threads(), hist)
+    if size_px is not None and size_px % 2 == 0:  # even sizes: drop the last row/column
+        hist = hist[:, :size_px, :size_px]
+    full = hist[0] + hist[1]
+    total = float(sw)
+    in_grid = float(full.sum())
+    psf = full / in_grid if in_grid > 0 else full
+    iy, ix = np.unravel_index(int(np.argmax(full)), full.shape)
+    peak_frac = float(full[iy, ix]) / total
+    # diffraction reference (weighted over the spectrum for polychromatic PSFs)
+    if polychromatic:
+        wsum_k = np.bincount(li, weights=w, minlength=nw)
+        ref = float(sum(wsum_k[k] * airy_bin_fraction(float(eye.pupil_mm), float(wl),
+                                                      float(bin_arcmin), stiles_crawford)
+                        for k, wl in enumerate(wls)) / wsum_k.sum())
+    else:
+        ref = airy_bin_fraction(float(eye.pupil_mm), float(wavelength_nm), float(bin_arcmin),
+                                stiles_crawford)
+    gs = peak_frac / ref
+    # error estimates from the even/odd halves
+    wa = float(hist[0].sum())
+    wb = float(hist[1].sum())
+    if wa > 0 and wb > 0:
+        l1 = 0.5 * float(np.abs(hist[0] / wa - hist[1] / wb).sum())
+        gs_a = float(hist[0][iy, ix]) / (total * wa / (wa + wb)) / ref
+        gs_b = float(hist[1][iy, ix]) / (total * wb / (wa + wb)) / ref
+        gs_err = 0.5 * abs(gs_a - gs_b)
+    else:
+        l1, gs_err = float("nan"), float("nan")
+    rms_mm = math.sqrt(swr2 / sw)
+    ee50_mm = _weighted_quantile_radius(d1, d2, w, use_w, sw, math.sqrt(2.0) * mx)
+    par = (gi & 1).astype(bool)
+    errs = {"psf_l1": l1, "geometric_strehl": gs_err}
+    if par.any() and (~par).any():
+        def _halves(fn):
+            return 0.5 * abs(fn(~par) - fn(par))
+        rr2 = d1 * d1 + d2 * d2
+        errs["rms_spot_arcmin"] = _halves(
+            lambda m: math.sqrt(float(np.sum(w[m] * rr2[m]) / np.sum(w[m])))) / scale \
+            * ARCMIN_PER_RAD
+        errs["ee50_arcmin"] = _halves(lambda m: _weighted_quantile_radius(
+            np.ascontiguousarray(d1[m]), np.ascontiguousarray(d2[m]),
+            np.ascontiguousarray(w[m]), use_w, float(np.sum(w[m])),
+            math.sqrt(2.0) * mx)) / scale * ARCMIN_PER_RAD
+    errs["method"] = "half the difference of the even- and odd-index half samples"
+    rgb = None
+    if rgb_w is not None:
+        rgb = np.zeros((3,) + full.shape)
+        for c in range(3):
+            wc = np.ascontiguousarray(rgb_w[c][li] * (w / lum_w[li]))
+            hc = np.zeros((2, 2 * half + 1, 2 * half + 1))
+            _hist_parity(d1, d2, wc, gi, 1.0 / bin_mm, half, False, numba.get_num_threads(), hc)
+            hc = hc[:, :full.shape[0], :full.shape[1]]
+            ch = hc[0] + hc[1]
+            s_ = ch.sum()
+            rgb[c] = ch / s_ if s_ > 0 else ch
+    corr_txt = None
+    if correction is not None:
+        corr_txt = f"{correction.rx} ({correction.kind}, {correction.vertex_mm:g} mm)"
+    return PSFResult(
+        psf=psf, arcmin_per_px=float(bin_arcmin),
+        um_per_px=float(bin_mm * 1000.0), rgb=rgb, geometric_strehl=float(gs),
+        bin_arcmin=float(bin_arcmin), rms_spot_arcmin=rms_mm / scale * ARCMIN_PER_RAD,
+        ee50_arcmin=float(ee50_mm) / scale * ARCMIN_PER_RAD, rays_traced=rays, rays_on_retina=n_ok,
+        error_estimate=l1, seconds=time.perf_counter() - t0, peak_fraction=peak_frac,
+        airy_bin_fraction=ref, energy_in_grid=in_grid / total,
+        centroid_mm=(float(centroid[0]), float(centroid[1]), float(centroid[2])),
+        mm_per_rad=scale, wavelength_nm=float(wavelength_nm), pupil_mm=float(eye.pupil_mm),
+        field_deg=field_deg, polychromatic=bool(polychromatic), pattern=pattern,
+        correction=corr_txt, errors=errs)
