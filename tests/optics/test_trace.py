@@ -208,3 +208,29 @@ def test_wavelength_groups_trace_independently():
         single = sys_.trace(RayBundle.collimated(x[:1], 0 * x[:1], -1.0, wavelength_nm=wl))
         np.testing.assert_allclose(out.pos[:, i], single.pos[:, 0], atol=1e-14)
     assert out.pos[0, 0] != out.pos[0, 1]  # dispersion separates them
+
+
+def test_reversed_system_retraces_rays_back_to_the_cornea():
+    """Forward to the retina, then backward through the reversed (mirrored) system with a
+    Zernike cornea: every ray comes back to its entry point, antiparallel."""
+    from vrr_clinic.optics.surfaces import Flipped
+    from vrr_clinic.optics.system import reversed_system
+
+    cornea = CompositeSag(Conic(7.8, -0.2), {7: 0.002, 12: -0.001}, 4.0)
+    assert np.allclose(Flipped(cornea).sag(1.0, 0.5), -cornea.sag(1.0, 0.5))
+    eye = load_eye("navarro", pupil_mm=5.0).with_cornea(cornea)
+    sys_ = eye.system(589.3)
+    x = np.array([0.5, 1.0, -1.5, 0.1])
+    y = np.array([0.2, -0.4, 0.9, 2.0])
+    fwd = sys_.trace(RayBundle.collimated(x, y, -1.0, wavelength_nm=589.3))
+    assert (fwd.status == K.ALIVE).all()
+    rev = reversed_system(sys_, include_image=True)
+    p = fwd.pos.copy()
+    p[2] *= -1
+    d = -fwd.dir
+    d[2] *= -1
+    back, hits = rev.trace(RayBundle(p - 1e-9 * d, d, 589.3), record=True)
+    assert (back.status == K.ALIVE).all()
+    np.testing.assert_allclose(back.pos[0], x, atol=1e-9)
+    np.testing.assert_allclose(back.pos[1], y, atol=1e-9)
+    np.testing.assert_allclose(back.dir[:2], 0.0, atol=1e-12)

@@ -58,6 +58,7 @@ P_PXX = 24  # ideal lens power matrix (1/mm)
 P_PXY = 25
 P_PYY = 26
 P_ZR = 27  # Zernike normalisation radius (mm)
+P_FLIP = 28  # 1.0: sag and gradient negated (the surface seen from behind, reversed traces)
 NPARAM = 32
 
 # grin layout: flag, a0..a4 (z polynomial), b2, b4 (r^2, r^4), z_start, step_mm
@@ -219,6 +220,14 @@ def _composite_extra(aux, off, zr, x, y):
 @njit(cache=True, error_model="numpy")
 def sag_grad(kind, prm, si, aux, x, y):
     """Sag z(x, y) (mm, local frame) and its gradient; ok=False outside the domain."""
+    z, gx, gy, ok = _sag_grad_raw(kind, prm, si, aux, x, y)
+    if prm[si, P_FLIP] != 0.0:
+        return -z, -gx, -gy, ok
+    return z, gx, gy, ok
+
+
+@njit(cache=True, error_model="numpy")
+def _sag_grad_raw(kind, prm, si, aux, x, y):
     if kind == K_PLANE or kind == K_IDEAL:
         return 0.0, 0.0, 0.0, True
     if kind == K_CONIC:
@@ -318,6 +327,8 @@ def general_intersect(kind, prm, si, aux, px, py, pz, dx, dy, dz):
     else:
         cm = prm[si, P_C]
         km = prm[si, P_K]
+    if prm[si, P_FLIP] != 0.0:
+        cm = -cm
     t0, ok0 = conic_intersect(cm, km, px, py, pz, dx, dy, dz)
     if not ok0:
         if dz == 0.0:
@@ -721,3 +732,10 @@ def sag_grad_many(kind, prm, si, aux, x, y):
             gx[i] = np.nan
             gy[i] = np.nan
     return z, gx, gy
+
+
+#: Per-ray entry point for other numba kernels (the retina tracer, the Placido renderer):
+#: ``trace_ray(kinds, params, aux, n_med, grin, start, stop, px, py, pz, dx, dy, dz, opl,
+#: rec, ray_index) -> (px, py, pz, dx, dy, dz, opl, status)`` with the arrays from
+#: ``SequentialSystem.pack(wavelength_nm)`` and ``rec = np.zeros((0, 3, 0))``.
+trace_ray = _trace_one

@@ -141,11 +141,10 @@ class Launch:
         dirs = np.empty((3, n))
         pt = self.point_mm or (0.0, 0.0, 0.0)
         fn = PK.launch_par if n >= PK.PARALLEL_MIN else PK.launch_ser
-        fn(np.ascontiguousarray(u, dtype=np.float64),
-                       np.ascontiguousarray(v, dtype=np.float64), self.h0[0], self.h0[1],
-                       self.lmat[0, 0], self.lmat[0, 1], self.lmat[1, 0], self.lmat[1, 1],
-                       self.point_mm is not None, self.tangent[0], self.tangent[1],
-                       pt[0], pt[1], pt[2], self.z_plane_mm, pos, dirs)
+        fn(np.ascontiguousarray(u, dtype=np.float64), np.ascontiguousarray(v, dtype=np.float64),
+           self.h0[0], self.h0[1], self.lmat[0, 0], self.lmat[0, 1], self.lmat[1, 0],
+           self.lmat[1, 1], self.point_mm is not None, self.tangent[0], self.tangent[1],
+           pt[0], pt[1], pt[2], self.z_plane_mm, pos, dirs)
         return _bundle(pos, dirs, wavelength_nm)
 
 
@@ -172,8 +171,8 @@ def _iris_hits(system, stop: int, pts_h: np.ndarray, z_plane: float, tangent, po
     dirs = np.empty((3, n))
     pt = point or (0.0, 0.0, 0.0)
     PK.launch_ser(np.ascontiguousarray(pts_h[0]), np.ascontiguousarray(pts_h[1]), 0.0, 0.0,
-                   1.0, 0.0, 0.0, 1.0, point is not None, tangent[0], tangent[1], pt[0], pt[1],
-                   pt[2], z_plane, pos, dirs)
+                  1.0, 0.0, 0.0, 1.0, point is not None, tangent[0], tangent[1], pt[0], pt[1],
+                  pt[2], z_plane, pos, dirs)
     b = system.trace(_bundle(pos, dirs, wavelength_nm), stop=stop + 1, in_place=True)
     return b.pos[:2], b.status == ALIVE
 
@@ -442,6 +441,45 @@ def _tangent_basis(eye_sys, centroid: np.ndarray) -> tuple[np.ndarray, np.ndarra
     return e1, e2
 
 
+@dataclass
+class _Chunk:
+    pos: np.ndarray
+    status: np.ndarray
+    sce: np.ndarray  # per-ray Stiles–Crawford weight (length 1 when unused)
+    k: int  # wavelength index
+    base: int  # global index of the chunk's first sample ...
+    stride: int  # ... and the step between its samples
+
+
+def trace_chunks(eye, sys_, lau: Launch, u_all, v_all, wls, stiles_crawford: bool,
+                 pupil_mm: float) -> list[_Chunk]:
+    """Trace the (already margin-scaled) unit-disc sample, wavelength k taking the samples
+    k, k + K, k + 2K, … (interleaved), in chunks of at most ``CHUNK_RAYS`` rays."""
+    from .photometry import stiles_crawford as sce
+
+    out = []
+    nw = len(wls)
+    r_ep = 0.5 * pupil_mm
+    for k, wl in enumerate(wls):
+        uk = u_all if nw == 1 else u_all[k::nw]
+        vk = v_all if nw == 1 else v_all[k::nw]
+        for s in range(0, uk.size, CHUNK_RAYS):
+            uu, vv = uk[s:s + CHUNK_RAYS], vk[s:s + CHUNK_RAYS]
+            b = sys_.trace(lau.rays(uu, vv, float(wl)), in_place=True)
+            w = sce(np.hypot(uu, vv) * r_ep) if stiles_crawford else np.ones(1)
+            out.append(_Chunk(b.pos, b.status, np.ascontiguousarray(w), k, k + s * nw, nw))
+            del b
+    return out
+
+
+def _stats_over(chunks, fn, *args):
+    acc = None
+    for c in chunks:
+        r = fn(c, *args)
+        acc = r if acc is None else acc + r
+    return acc
+
+
 def geometric_psf(eye, *, wavelength_nm: float = 555.0, rays: int = 200_000,
                   correction: Correction | None = None, field_deg=(0.0, 0.0),
                   bin_arcmin: float = DEFAULT_BIN_ARCMIN, size_px: int | None = None,
@@ -454,19 +492,19 @@ def geometric_psf(eye, *, wavelength_nm: float = 555.0, rays: int = 200_000,
 
     ``rays``: pupil samples (quality knob; error falls at least as N^-1/2 — see
     ``docs/bench/psf-refraction.md``). ``bin_arcmin``: pixel pitch, also the geometric-Strehl
-    bin. ``size_px``: odd grid size (default: just large enough for every ray, at most
-    1025). ``polychromatic``: 400–700 nm every 10 nm, luminance PSF weighted by V(λ), plus an
-    ``rgb`` PSF per linear-sRGB channel; ``wavelength_nm`` then only sets the retinal scale.
-    ``stiles_crawford``: apodise the pupil with 10^(−0.05 r²). ``center_mm``: centre the grid
-    on this retina point instead of the centroid (for comparing PSFs on one grid).
+    bin. ``size_px``: grid size (default: just large enough for every ray, at most 1025).
+    ``polychromatic``: 400–700 nm every 10 nm, luminance PSF weighted by V(λ), plus an
+    ``rgb`` PSF per linear-sRGB channel; ``wavelength_nm`` then sets the launch, the retinal
+    scale and the stop sizing. ``stiles_crawford``: apodise the pupil with 10^(−0.05 r²).
+    ``center_mm``: centre the grid on this retina point instead of the centroid (to compare
+    PSFs on one grid).
     """
     t0 = time.perf_counter()
     field_deg = (float(field_deg[0]), float(field_deg[1]))
     _check_args(rays, bin_arcmin, wavelength_nm, pattern, size_px, field_deg,
                 object_distance_m)
     rays = int(rays)
-    from .photometry import photopic_v, spectral_grid_nm, srgb_channel_weights, \
-        stiles_crawford as sce
+    from .photometry import photopic_v, spectral_grid_nm, srgb_channel_weights
 
     if polychromatic:
         wls = spectral_grid_nm()
@@ -480,139 +518,147 @@ def geometric_psf(eye, *, wavelength_nm: float = 555.0, rays: int = 200_000,
     sys_ = eye.system(wavelength_nm, correction=correction)
     scale = retina_scale_mm_per_rad(eye, wavelength_nm)
     z_plane = -correction.vertex_mm if correction is not None else -1.0
-    obj_mm = object_distance_m * 1000.0
-    lau = pupil_launch(sys_, wavelength_nm, field_deg=field_deg, object_distance_mm=obj_mm,
-                       z_plane_mm=z_plane, pupil_hint_mm=eye.pupil_mm)
-    if polychromatic:  # chromatic change of pupil imaging: widen the margin a little
-        lau = Launch(lau.z_plane_mm, lau.h0, lau.lmat, lau.margin * 1.005, lau.point_mm,
-                     lau.tangent, lau.stop_index, lau.r_iris_mm)
+    lau = pupil_launch(sys_, wavelength_nm, field_deg=field_deg,
+                       object_distance_mm=object_distance_m * 1000.0, z_plane_mm=z_plane,
+                       pupil_hint_mm=eye.pupil_mm)
+    margin = lau.margin * (1.005 if polychromatic else 1.0)  # chromatic pupil imaging
     u_all, v_all = _unit_pattern(rays, pattern, seed)
-    u_all = u_all * lau.margin
-    v_all = v_all * lau.margin
-    r_ep = 0.5 * eye.pupil_mm
-    # ---- trace (per wavelength, in chunks); keep retina hits of alive rays
-    xs, ys, zs, ws, idx, lam_i = [], [], [], [], [], []
-    nw = len(wls)
-    for k, wl in enumerate(wls):
-        sel = np.arange(k, rays, nw) if nw > 1 else None
-        uk = u_all if sel is None else u_all[sel]
-        vk = v_all if sel is None else v_all[sel]
-        gidx = np.arange(rays) if sel is None else sel
-        for s in range(0, uk.size, CHUNK_RAYS):
-            uu, vv = uk[s:s + CHUNK_RAYS], vk[s:s + CHUNK_RAYS]
-            b = lau.rays(uu, vv, float(wl))
-            b = sys_.trace(b, in_place=True)
-            ok = b.status == ALIVE
-            xs.append(b.pos[0, ok])
-            ys.append(b.pos[1, ok])
-            zs.append(b.pos[2, ok])
-            w = np.full(int(ok.sum()), lum_w[k])
-            if stiles_crawford:
-                w = w * sce(np.hypot(uu[ok], vv[ok]) * r_ep)
-            ws.append(w)
-            idx.append(gidx[s:s + CHUNK_RAYS][ok])
-            lam_i.append(np.full(int(ok.sum()), k, dtype=np.int64))
-    if len(xs) == 1:
-        pos = np.stack([xs[0], ys[0], zs[0]])
-        w = ws[0]
-        gi = idx[0]
-        li = lam_i[0]
-    else:
-        pos = np.stack([np.concatenate(xs), np.concatenate(ys), np.concatenate(zs)])
-        w = np.concatenate(ws)
-        gi = np.concatenate(idx)
-        li = np.concatenate(lam_i)
-    n_ok = pos.shape[1]
-    if n_ok == 0:
+    chunks = trace_chunks(eye, sys_, lau, u_all * margin, v_all * margin, wls,
+                          stiles_crawford, eye.pupil_mm)
+    nt = numba.get_num_threads()
+    use_w = bool(stiles_crawford)
+
+    def cen(c):
+        return PK.centroid_sums(c.pos, c.status, c.sce, use_w, float(lum_w[c.k]), nt)
+
+    sw, sx, sy, sz, n_ok = _stats_over(chunks, cen)
+    n_ok = int(n_ok)
+    if n_ok == 0 or not sw > 0:
         raise UserError("no ray reached the retina (check the pupil, field and correction)")
-    use_w = bool(polychromatic or stiles_crawford)
-    status = np.zeros(n_ok, dtype=np.uint8)
-    pos = np.ascontiguousarray(pos)
-    w = np.ascontiguousarray(w, dtype=np.float64)
-    sw, sx, sy, sz, _ = _centroid_kernel(pos, status, w, use_w)
-    if not sw > 0:
-        raise UserError("the rays reaching the retina carry no weight")
-    centroid = np.array([sx, sy, sz]) / sw if center_mm is None else np.asarray(center_mm,
-                                                                                 float)
+    centroid = (np.array([sx, sy, sz]) / sw if center_mm is None
+                else np.asarray(center_mm, dtype=np.float64))
     e1, e2 = _tangent_basis(eye_sys, centroid)
-    d1 = np.empty(n_ok)
-    d2 = np.empty(n_ok)
-    swr2, mx = _project_kernel(pos, status, w, use_w, centroid[0], centroid[1], centroid[2],
-                               e1, e2, d1, d2)
+
+    def spread(c):
+        return PK.spread_stats(c.pos, c.status, c.sce, use_w, float(lum_w[c.k]), centroid,
+                               e1, e2, c.base, c.stride, nt)
+
+    st = np.zeros(5)
+    for c in chunks:
+        r = spread(c)
+        st[:4] += r[:4]
+        st[4] = max(st[4], r[4])
+    mx = float(st[4])
     bin_mm = bin_arcmin / ARCMIN_PER_RAD * scale
     if size_px is None:
         half = min(int(math.ceil(mx / bin_mm + 0.5)) + 1, MAX_SIZE_PX // 2)
     else:
-        half = (int(size_px) - 1) // 2 + (int(size_px) % 2 == 0)
-    par_w = w if use_w else np.ones(n_ok)
-    hist = np.zeros((2, 2 * half + 1, 2 * half + 1))
-    _hist_parity(d1, d2, par_w, gi, 1.0 / bin_mm, half, False, numba.get_num_threads(), hist)
-    if size_px is not None and size_px % 2 == 0:  # even sizes: drop the last row/column
-        hist = hist[:, :size_px, :size_px]
+        half = int(size_px) // 2
+    s_full = 2 * half + 1
+
+    def hist_with(weights_k):
+        h = np.zeros((2, s_full, s_full))
+        for c in chunks:
+            PK.histogram(c.pos, c.status, c.sce, use_w, float(weights_k[c.k]), centroid, e1,
+                         e2, c.base, c.stride, 1.0 / bin_mm, half, False, nt, h)
+        if size_px is not None and size_px % 2 == 0:  # even size: drop the last row/column
+            h = h[:, :size_px, :size_px]
+        return h
+
+    hist = hist_with(lum_w)
     full = hist[0] + hist[1]
     total = float(sw)
     in_grid = float(full.sum())
     psf = full / in_grid if in_grid > 0 else full
     iy, ix = np.unravel_index(int(np.argmax(full)), full.shape)
     peak_frac = float(full[iy, ix]) / total
-    # diffraction reference (weighted over the spectrum for polychromatic PSFs)
-    if polychromatic:
-        wsum_k = np.bincount(li, weights=w, minlength=nw)
-        ref = float(sum(wsum_k[k] * airy_bin_fraction(float(eye.pupil_mm), float(wl),
-                                                      float(bin_arcmin), stiles_crawford)
-                        for k, wl in enumerate(wls)) / wsum_k.sum())
+    if polychromatic:  # diffraction reference: the same spectral weighting
+        wsum = np.zeros(len(wls))
+        for c in chunks:
+            wsum[c.k] += PK.centroid_sums(c.pos, c.status, c.sce, use_w, float(lum_w[c.k]),
+                                          nt)[0]
+        ref = float(sum(wsum[k] * airy_bin_fraction(float(eye.pupil_mm), float(wl),
+                                                    float(bin_arcmin), bool(stiles_crawford))
+                        for k, wl in enumerate(wls)) / wsum.sum())
     else:
         ref = airy_bin_fraction(float(eye.pupil_mm), float(wavelength_nm), float(bin_arcmin),
-                                stiles_crawford)
+                                bool(stiles_crawford))
     gs = peak_frac / ref
-    # error estimates from the even/odd halves
-    wa = float(hist[0].sum())
-    wb = float(hist[1].sum())
+    # --- spread figures and the error estimate from the even / odd halves
+    wa, wb = float(st[0]), float(st[1])
+    rms_mm = math.sqrt((st[2] + st[3]) / total)
+    ee = _ee_radii(chunks, use_w, lum_w, centroid, e1, e2, math.sqrt(2.0) * mx + 1e-12, nt)
+    errs: dict = {"method": "half the difference of the even- and odd-index half samples"}
     if wa > 0 and wb > 0:
-        l1 = 0.5 * float(np.abs(hist[0] / wa - hist[1] / wb).sum())
-        gs_a = float(hist[0][iy, ix]) / (total * wa / (wa + wb)) / ref
-        gs_b = float(hist[1][iy, ix]) / (total * wb / (wa + wb)) / ref
-        gs_err = 0.5 * abs(gs_a - gs_b)
+        ha, hb = hist[0] / wa, hist[1] / wb
+        l1 = 0.5 * float(np.abs(ha - hb).sum())
+        errs["psf_l1"] = l1
+        errs["geometric_strehl"] = 0.5 * abs(ha[iy, ix] - hb[iy, ix]) / ref
+        to_am = ARCMIN_PER_RAD / scale
+        errs["rms_spot_arcmin"] = 0.5 * abs(math.sqrt(st[2] / wa) - math.sqrt(st[3] / wb)) \
+            * to_am
+        errs["ee50_arcmin"] = 0.5 * abs(ee[1] - ee[2]) * to_am
     else:
-        l1, gs_err = float("nan"), float("nan")
-    rms_mm = math.sqrt(swr2 / sw)
-    ee50_mm = _weighted_quantile_radius(d1, d2, w, use_w, sw, math.sqrt(2.0) * mx)
-    par = (gi & 1).astype(bool)
-    errs = {"psf_l1": l1, "geometric_strehl": gs_err}
-    if par.any() and (~par).any():
-        def _halves(fn):
-            return 0.5 * abs(fn(~par) - fn(par))
-        rr2 = d1 * d1 + d2 * d2
-        errs["rms_spot_arcmin"] = _halves(
-            lambda m: math.sqrt(float(np.sum(w[m] * rr2[m]) / np.sum(w[m])))) / scale \
-            * ARCMIN_PER_RAD
-        errs["ee50_arcmin"] = _halves(lambda m: _weighted_quantile_radius(
-            np.ascontiguousarray(d1[m]), np.ascontiguousarray(d2[m]),
-            np.ascontiguousarray(w[m]), use_w, float(np.sum(w[m])),
-            math.sqrt(2.0) * mx)) / scale * ARCMIN_PER_RAD
-    errs["method"] = "half the difference of the even- and odd-index half samples"
+        l1 = float("nan")
     rgb = None
     if rgb_w is not None:
         rgb = np.zeros((3,) + full.shape)
-        for c in range(3):
-            wc = np.ascontiguousarray(rgb_w[c][li] * (w / lum_w[li]))
-            hc = np.zeros((2, 2 * half + 1, 2 * half + 1))
-            _hist_parity(d1, d2, wc, gi, 1.0 / bin_mm, half, False, numba.get_num_threads(), hc)
-            hc = hc[:, :full.shape[0], :full.shape[1]]
-            ch = hc[0] + hc[1]
-            s_ = ch.sum()
-            rgb[c] = ch / s_ if s_ > 0 else ch
+        for ch in range(3):
+            hc = hist_with(rgb_w[ch])
+            tot = hc.sum()
+            rgb[ch] = (hc[0] + hc[1]) / tot if tot > 0 else hc[0]
     corr_txt = None
     if correction is not None:
         corr_txt = f"{correction.rx} ({correction.kind}, {correction.vertex_mm:g} mm)"
     return PSFResult(
-        psf=psf, arcmin_per_px=float(bin_arcmin),
-        um_per_px=float(bin_mm * 1000.0), rgb=rgb, geometric_strehl=float(gs),
-        bin_arcmin=float(bin_arcmin), rms_spot_arcmin=rms_mm / scale * ARCMIN_PER_RAD,
-        ee50_arcmin=float(ee50_mm) / scale * ARCMIN_PER_RAD, rays_traced=rays, rays_on_retina=n_ok,
-        error_estimate=l1, seconds=time.perf_counter() - t0, peak_fraction=peak_frac,
-        airy_bin_fraction=ref, energy_in_grid=in_grid / total,
+        psf=psf, arcmin_per_px=float(bin_arcmin), um_per_px=float(bin_mm * 1000.0), rgb=rgb,
+        geometric_strehl=float(gs), bin_arcmin=float(bin_arcmin),
+        rms_spot_arcmin=rms_mm / scale * ARCMIN_PER_RAD,
+        ee50_arcmin=float(ee[0]) / scale * ARCMIN_PER_RAD, rays_traced=rays,
+        rays_on_retina=n_ok, error_estimate=l1, seconds=time.perf_counter() - t0,
+        peak_fraction=peak_frac, airy_bin_fraction=ref, energy_in_grid=in_grid / total,
         centroid_mm=(float(centroid[0]), float(centroid[1]), float(centroid[2])),
         mm_per_rad=scale, wavelength_nm=float(wavelength_nm), pupil_mm=float(eye.pupil_mm),
         field_deg=field_deg, polychromatic=bool(polychromatic), pattern=pattern,
         correction=corr_txt, errors=errs)
+
+
+def _ee_radii(chunks, use_w, lum_w, centroid, e1, e2, rmax, nt, q=0.5):
+    """50 % encircled-energy radius (mm) of all rays and of the two halves: a 4096-bin
+    radial histogram, then 4096 sub-bins over the 6 bins around the full sample's median
+    (linear interpolation inside a bin; resolution ~rmax / 2.8e6)."""
+
+    def radial(lo, hi, n):
+        out = np.zeros((3, n))
+        below = np.zeros(3)
+        for c in chunks:
+            PK.radial_hist(c.pos, c.status, c.sce, use_w, float(lum_w[c.k]), centroid, e1, e2,
+                           c.base, c.stride, lo, hi, n, nt, out, below)
+        return out, below
+
+    def quantiles(h, below, lo, width, totals):
+        res = []
+        for row in range(3):
+            tot = totals[row]
+            cum = below[row] + np.cumsum(h[row])
+            if tot <= 0 or not (below[row] <= q * tot <= cum[-1]):
+                res.append(float("nan"))
+                continue
+            k = min(int(np.searchsorted(cum, q * tot)), h.shape[1] - 1)
+            prev = cum[k - 1] if k > 0 else below[row]
+            frac = (q * tot - prev) / h[row, k] if h[row, k] > 0 else 0.5
+            res.append(lo + (k + frac) * width)
+        return res
+
+    nb = 4096
+    h, below = radial(0.0, rmax, nb)
+    totals = below + h.sum(axis=1)
+    coarse = quantiles(h, below, 0.0, rmax / nb, totals)
+    if not math.isfinite(coarse[0]):
+        return coarse
+    k0 = int(coarse[0] / (rmax / nb))
+    lo = max(0, k0 - 2) * rmax / nb
+    hi = min(nb, k0 + 4) * rmax / nb
+    h2, b2 = radial(lo, hi, 4096)
+    fine = quantiles(h2, b2, lo, (hi - lo) / 4096, totals)
+    return [f if math.isfinite(f) else c for f, c in zip(fine, coarse, strict=True)]

@@ -21,7 +21,7 @@ from . import kernel as K
 
 __all__ = [
     "Surface", "Plane", "Conic", "Sphere", "Biconic", "CompositeSag", "ZernikeSag",
-    "BSplineSag", "IdealLens", "zernike_nm", "zernike_monomials", "zernike_eval",
+    "BSplineSag", "IdealLens", "Flipped", "zernike_nm", "zernike_monomials", "zernike_eval",
     "bspline_basis_matrix",
 ]
 
@@ -371,3 +371,27 @@ class IdealLens(Surface):
     def power_matrix_per_mm(self) -> np.ndarray:
         return np.array([[self.power_xx_D, self.power_xy_D],
                          [self.power_xy_D, self.power_yy_D]]) / 1000.0
+
+
+@dataclass(frozen=True)
+class Flipped(Surface):
+    """Any surface with its sag negated: the same shape seen from behind (reversed traces)."""
+
+    surface: Surface
+
+    def __hash__(self) -> int:
+        return id(self)
+
+    @property
+    def kind(self) -> int:  # type: ignore[override]
+        return self.surface.kind
+
+    def _params(self, p: np.ndarray) -> None:
+        self.surface._params(p)
+        p[K.P_FLIP] = 1.0
+
+    def aux(self) -> np.ndarray:
+        return self.surface.aux()
+
+    def curvature_matrix(self) -> np.ndarray:
+        return -self.surface.curvature_matrix()

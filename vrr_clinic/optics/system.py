@@ -395,8 +395,8 @@ def plane_stop(semi_diameter_mm: float = math.inf, thickness_mm: float = 0.0,
 
 
 def _negated(surface: Surface) -> Surface:
-    """The same shape seen from the other side (sag negated) for quadrics and planes."""
-    from .surfaces import Biconic, Conic
+    """The same shape seen from the other side (sag negated)."""
+    from .surfaces import Biconic, Conic, Flipped
 
     if isinstance(surface, Plane | IdealLens):
         return surface
@@ -405,7 +405,9 @@ def _negated(surface: Surface) -> Surface:
     if isinstance(surface, Biconic):
         return Biconic(-surface.radius_x_mm, -surface.radius_y_mm, surface.conic_x,
                        surface.conic_y, surface.axis_deg)
-    raise ValueError(f"cannot reverse a {type(surface).__name__} surface")
+    if isinstance(surface, Flipped):
+        return surface.surface
+    return Flipped(surface)
 
 
 def reversed_system(system: SequentialSystem, include_image: bool = False) -> SequentialSystem:
@@ -415,7 +417,8 @@ def reversed_system(system: SequentialSystem, include_image: bool = False) -> Se
     before the image surface), with negated sag; a point (x, y, z) of the original frame is
     (x, y, −z) in the reversed frame. With ``include_image`` the original image surface
     becomes a plain first ``pass`` surface (the film / retina the rays start from).
-    Quadric and plane surfaces and homogeneous media only (no GRIN).
+    Any surface (general sags are wrapped in :class:`~vrr_clinic.optics.surfaces.Flipped`);
+    homogeneous media only (no GRIN).
     """
     ifs = list(system.interfaces)
     image = None
