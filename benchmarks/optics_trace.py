@@ -100,9 +100,11 @@ def plot(rows, path):
     fig, ax = plt.subplots(figsize=(6, 4), dpi=120)
     for pattern in ("fibonacci", "sobol", "random"):
         r = [x for x in rows if x["pattern"] == pattern]
-        ax.loglog([x["seconds"] for x in r], [max(x["rel_error"], 1e-9) for x in r], "o-",
+        ax.loglog([x["rays"] for x in r], [max(x["rel_error"], 1e-9) for x in r], "o-",
                   label=pattern)
-    ax.set_xlabel("trace time (s)")
+    n = np.array([1e3, 1e6])
+    ax.loglog(n, 0.4 * n**-0.5, "k--", lw=0.8, label="N^-1/2")
+    ax.set_xlabel("rays traced (time: about 0.2 s per million on 2 cores)")
     ax.set_ylabel("relative error of RMS spot radius")
     ax.set_title("Escudero-Sanz eye, 4 mm pupil: cost against error")
     ax.grid(True, which="both", alpha=0.3)
