@@ -113,10 +113,42 @@ def plot(rows, path):
     fig.savefig(path)
 
 
+def markdown(res: dict, cmd: str) -> str:
+    import os
+    import platform
+
+    lines = ["## Trace kernel (issue 2)", "",
+             f"Command: `{cmd}`  ", f"Machine: {platform.machine()}, {os.cpu_count()} cores, "
+             f"shared (other jobs running); numba {__import__('numba').__version__}, "
+             f"numpy {np.__version__}.", "",
+             "Throughput, 1,000,000 on-axis collimated rays; the ceiling is a bare numba loop of "
+             "one sphere intersection + refraction per surface (`benchmarks/optics_ceiling.py`), "
+             "run interleaved with the tracer so both see the same load.", "",
+             "| system | surfaces | median s | best s | intersections/s (median) | "
+             "intersections/s (best) | ceiling /s (best) | tracer ÷ ceiling time (median) |",
+             "|---|---|---|---|---|---|---|---|"]
+    for t in res["throughput"]:
+        lines.append(f"| {t['system']} | {t['surfaces']} | {t['trace_s_median']:.3f} | "
+                     f"{t['trace_s_min']:.3f} | {t['intersections_per_s_median'] / 1e6:.1f} M | "
+                     f"{t['intersections_per_s_best'] / 1e6:.1f} M | "
+                     f"{t['ceiling_intersections_per_s_best'] / 1e6:.1f} M | "
+                     f"{t['ratio_to_ceiling_median']:.2f} |")
+    lines += ["", f"Cost against error: RMS spot radius of the Escudero-Sanz eye (4 mm pupil, "
+              f"543 nm) from N rays against a {res['reference_rays'] / 1e6:.0f}M-ray Fibonacci "
+              f"reference ({res['rms_reference_um']:.4f} µm); random and Sobol are means over "
+              "3 seeds.", "", "| rays | pattern | relative error | seconds |", "|---|---|---|---|"]
+    for r in res["cost_vs_error"]:
+        lines.append(f"| {r['rays']:,} | {r['pattern']} | {r['rel_error']:.2e} | "
+                     f"{r['seconds']:.4f} |")
+    lines += ["", "![cost against error](bench_trace_cost_error.png)", ""]
+    return "\n".join(lines)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--out", default="docs")
+    ap.add_argument("--markdown", default=None, help="write a markdown fragment here")
     a = ap.parse_args()
     reps = 5 if a.quick else 15
     res = {"throughput": [throughput("escudero-sanz", None, 1_000_000, reps),
@@ -128,6 +160,10 @@ def main() -> None:
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     plot(rows, out / "bench_trace_cost_error.png")
+    if a.markdown:
+        cmd = "python benchmarks/optics_trace.py" + (" --quick" if a.quick else "")
+        Path(a.markdown).parent.mkdir(parents=True, exist_ok=True)
+        Path(a.markdown).write_text(markdown(res, cmd), encoding="utf-8")
     print(json.dumps(res, indent=1))
 
 

@@ -12,10 +12,14 @@ entrance pupil, launched at z = -1 mm) and the same stop. Each round runs vrr-cl
 (``--repeat`` timed runs after one full-size warm-up, in this process) and then optiland
 (``benchmarks/peer_optiland.py`` under /work/bench-venv, same repeat count after its own
 warm-up); rounds alternate so machine-load drift on this shared 2-core box hits both.
-Timed region, both sides: build the ray container from (3, N) arrays + trace to the retina.
-Reported: median seconds of each side over all timed runs, the ratio optiland / vrr-clinic,
-rays/s and ray-surface intersections/s (the eye has 6 sequential surfaces including the iris
-plane, 5 refracting/image surfaces without it; both counts are given).
+Timed region, both sides: the trace to the retina only (vrr-clinic: system.trace(bundle,
+in_place=True); optiland: optic.surfaces.trace(RealRays, record=False)); the ray containers
+are built from the same (3, N) arrays outside the timer, as in ``vrr bench trace``.
+Reported: median wall seconds of each side over all timed runs, the ratio optiland /
+vrr-clinic, median CPU seconds (process time; less sensitive to other users' load, but the
+2-thread kernel counts both cores) and the load average,
+rays/s and ray-surface intersections/s (all sequential surfaces, and without the stop
+plane: the eye has 6 surfaces including the iris, 5 refracting/image surfaces without it).
 """
 
 from __future__ import annotations
@@ -48,19 +52,25 @@ def time_core(system, pos, d, wl, repeat):
 
     # full-size warm-up: numba compilation / cache load, allocator and page warm-up
     system.trace(RayBundle(pos.copy(), d.copy(), wl), in_place=True)
-    times, out = [], None
+    base = RayBundle(pos.copy(), d.copy(), wl)
+    times, cpu, out = [], [], None
     for _ in range(repeat):
-        p, dd = pos.copy(), d.copy()
+        b = base.copy()  # built outside the timed region, like optiland's RealRays
+        c0 = time.process_time()
         t0 = time.perf_counter()
-        b = RayBundle(p, dd, wl)
         out = system.trace(b, in_place=True)
         times.append(time.perf_counter() - t0)
-        if out is None:
-            out = b
+        cpu.append(time.process_time() - c0)
     alive = out.status == ALIVE
     x, y = out.pos[0, alive], out.pos[1, alive]
     rms = 1000.0 * float(np.sqrt(np.mean((x - x.mean()) ** 2 + (y - y.mean()) ** 2)))
-    return times, rms, int(alive.sum())
+    return times, cpu, rms, int(alive.sum())
+
+
+def _numba_threads() -> int:
+    import numba
+
+    return int(numba.get_num_threads())
 
 
 def main(argv=None) -> int:
@@ -71,15 +81,21 @@ def main(argv=None) -> int:
     ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--peer-python", default=DEFAULT_PEER_PYTHON)
+    ap.add_argument("--threads", type=int, default=None,
+                    help="numba threads for vrr-clinic (default: numba's, = cores)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
+    if args.threads:
+        import numba
+
+        numba.set_num_threads(args.threads)
     is_eye = args.model == "escudero-sanz"
     pupil = args.pupil if args.pupil is not None else (4.0 if is_eye else 20.0)
     wl = 543.0 if is_eye else 587.6
 
     system, stop_semi = core_system(args.model, pupil, wl)
     pos, d = make_rays(args.rays, pupil)
-    core_t, peer_t, rounds = [], [], []
+    core_t, peer_t, core_cpu, peer_cpu, rounds = [], [], [], [], []
     with tempfile.TemporaryDirectory() as td:
         npz_in = Path(td) / "rays.npz"
         np.savez(npz_in, pos=pos, dir=d, wavelength_nm=np.float64(wl))
@@ -87,26 +103,35 @@ def main(argv=None) -> int:
         if is_eye and stop_semi is not None:
             extra += ["--stop-diameter", repr(2.0 * stop_semi)]
         for r in range(args.rounds):
-            ct, rms_c, alive_c = time_core(system, pos, d, wl, args.repeat)
+            ct, cc, rms_c, alive_c = time_core(system, pos, d, wl, args.repeat)
             info, _p, _d, _a = run_peer(args.model, npz_in, Path(td) / "out.npz",
                                         args.peer_python, extra, repeat=args.repeat)
             core_t += ct
+            core_cpu += cc
             peer_t += info["seconds_all"]
+            peer_cpu.append(info["cpu_seconds"])
             rounds.append({"core_median_s": statistics.median(ct),
-                           "optiland_median_s": info["seconds"]})
+                           "optiland_median_s": info["seconds"],
+                           "core_cpu_s": statistics.median(cc),
+                           "optiland_cpu_s": info["cpu_seconds"]})
             print(f"round {r + 1}: vrr-clinic {statistics.median(ct):.4f} s, "
                   f"optiland {info['seconds']:.4f} s", file=sys.stderr)
-    n_surf = 6 if is_eye else None
+    n_surf = len(system.interfaces)
+    n_pass = sum(1 for itf in system.interfaces if itf.interaction == "pass")
     c_med, p_med = statistics.median(core_t), statistics.median(peer_t)
     res = {
         "model": args.model,
         "n_rays": args.rays,
         "pupil_mm": pupil,
         "machine": f"{os.cpu_count()}-core shared {platform.machine()}",
-        "numba_threads": os.environ.get("NUMBA_NUM_THREADS"),
+        "numba_threads": _numba_threads(),
         "core_seconds": c_med,
         "optiland_seconds": p_med,
         "speedup": p_med / c_med,
+        "core_cpu_seconds": statistics.median(core_cpu),
+        "optiland_cpu_seconds": statistics.median(peer_cpu),
+        "cpu_time_ratio": statistics.median(peer_cpu) / statistics.median(core_cpu),
+        "load_average": os.getloadavg(),
         "core_rays_per_s": args.rays / c_med,
         "optiland_rays_per_s": args.rays / p_med,
         "core_rms_spot_um": rms_c,
@@ -118,9 +143,9 @@ def main(argv=None) -> int:
         "core_seconds_all": core_t,
         "optiland_seconds_all": peer_t,
     }
-    if n_surf:
-        res["core_intersections_per_s"] = args.rays * n_surf / c_med
-        res["core_intersections_per_s_without_iris"] = args.rays * (n_surf - 1) / c_med
+    res["surfaces"] = n_surf
+    res["core_intersections_per_s"] = args.rays * n_surf / c_med
+    res["core_intersections_per_s_without_stop"] = args.rays * (n_surf - n_pass) / c_med
     print(f"{args.model}, {args.rays} rays: vrr-clinic {c_med:.4f} s, optiland {p_med:.4f} s, "
           f"speed-up x{p_med / c_med:.1f}", file=sys.stderr)
     if args.json:

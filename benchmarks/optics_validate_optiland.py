@@ -10,7 +10,8 @@ handed over in an .npz file.
 
 For every model (Escudero-Sanz eye at 543 nm; dgauss.50mm at its paraxial image plane) it
 reports max |dx|, |dy|, |dz| of the final positions on the retina / image surface between
-vrr-clinic and optiland over the rays alive in both, the number of rays whose alive/
+vrr-clinic and optiland over the rays alive in both (also per surface, of the directions and
+of the optical path length from the launch plane), the number of rays whose alive/
 vignetted status differs, and the same figures of both tracers against a third opinion: an
 extended-precision (x87 80-bit long double, eps 1.1e-19) reference trace of a subset of the
 rays written here from the published prescriptions (no vrr_clinic geometry code used).
@@ -158,15 +159,22 @@ def make_rays(n, pupil_mm, z_start=-1.0, field_deg=0.0, z_pupil_mm=0.0):
     return pos, d
 
 
-def run_peer(model, npz_in, npz_out, peer_python, extra=(), repeat=1):
-    """Run benchmarks/peer_optiland.py in the optiland environment on the rays in npz_in."""
+def run_peer(model, npz_in, npz_out, peer_python, extra=(), repeat=1, per_surface=False):
+    """Run benchmarks/peer_optiland.py in the optiland environment on the rays in npz_in.
+
+    Returns (json info, pos, dir, alive); with per_surface, info["surface_pos"] holds the
+    (S, 3, N) hit points on every surface."""
     cmd = [peer_python, str(PEER), "--model", model, "--input", str(npz_in), "--out",
-           str(npz_out), "--repeat", str(repeat), "--no-per-surface", *extra]
+           str(npz_out), "--repeat", str(repeat),
+           "--per-surface" if per_surface else "--no-per-surface", *extra]
     res = subprocess.run(cmd, capture_output=True, text=True, check=False)
     if res.returncode != 0:
         raise SystemExit(f"optiland peer failed: {res.stderr.strip().splitlines()[-1:]}")
     info = json.loads(res.stdout.strip().splitlines()[-1])
     data = np.load(npz_out)
+    if per_surface:
+        info["surface_pos"] = data["surface_pos"]
+    info["opl"] = data["opl"]
     return info, data["pos"], data["dir"], data["alive"]
 
 
@@ -199,10 +207,8 @@ def core_trace(system, pos, d, wavelength_nm):
     from vrr_clinic.optics.rays import ALIVE, RayBundle
 
     b = RayBundle(pos.copy(), d.copy(), wavelength_nm)
-    out = system.trace(b)
-    if out is None:
-        out = b
-    return out.pos.copy(), out.dir.copy(), out.status == ALIVE
+    out, hits = system.trace(b, record=True)
+    return out.pos.copy(), out.dir.copy(), out.status == ALIVE, hits, out.opl_mm.copy()
 
 
 def maxdiff(a, b, mask):
@@ -230,7 +236,7 @@ def validate_model(model, n, pupil_mm, n_ref, peer_python, tol, clip, tmpdir, fi
     np.savez(npz_in, pos=pos, dir=d, wavelength_nm=np.float64(wl))
 
     t0 = time.perf_counter()
-    c_pos, c_dir, c_alive = core_trace(system, pos, d, wl)
+    c_pos, c_dir, c_alive, c_hits, c_opl = core_trace(system, pos, d, wl)
     t_core = time.perf_counter() - t0
 
     extra = []
@@ -248,7 +254,9 @@ def validate_model(model, n, pupil_mm, n_ref, peer_python, tol, clip, tmpdir, fi
     elif is_eye and stop_semi is not None:
         extra += ["--stop-diameter", repr(2.0 * stop_semi)]
     info, o_pos, o_dir, o_alive = run_peer(model, npz_in, Path(tmpdir) / "peer_out.npz",
-                                            peer_python, extra)
+                                            peer_python, extra, per_surface=True)
+    o_hits = info.pop("surface_pos")
+    o_opl = info.pop("opl")
 
     both = c_alive & o_alive
     res = {
@@ -263,6 +271,13 @@ def validate_model(model, n, pupil_mm, n_ref, peer_python, tol, clip, tmpdir, fi
         "field_deg": field_deg,
         "core_vs_optiland": maxdiff(c_pos, o_pos, both),
         "core_vs_optiland_direction": maxdiff(c_dir, o_dir, both),
+        "per_surface_max_abs_diff_mm": (
+            [max(maxdiff(c_hits[s], o_hits[s], both)[a] for a in ("dx", "dy", "dz"))
+             for s in range(c_hits.shape[0])]
+            if c_hits.shape[0] == o_hits.shape[0] else "surface counts differ"),
+        "surface_names": [itf.name for itf in system.interfaces],
+        "core_vs_optiland_opl_mm": (float(np.abs(c_opl[both] - o_opl[both]).max())
+                                    if both.any() else math.nan),
         "optiland_paraxial": info.get("paraxial"),
         "core_seconds": t_core,
     }

@@ -19,10 +19,11 @@ collimated rays on a Fibonacci (Vogel) spiral filling the entrance pupil of diam
 ``--pupil`` in the plane z = ``--z-start`` (default -1 mm).
 
 Output (``--out result.npz``): ``pos`` (3, N) final positions on the retina / image surface,
-``dir`` (3, N), ``alive`` (N,) bool, ``surface_pos`` (S, 3, N) per-surface hit points when
-``--per-surface`` (default for N <= 200000), ``surface_names``, ``times_s``. One JSON line on
-stdout: seconds (median of --repeat runs after one warm-up), rays_per_s, rms_spot_um (about
-the centroid on the retina / image surface, alive rays), rays_alive, plus context.
+``dir`` (3, N), ``alive`` (N,) bool, ``opl`` (N,) optical path from the start (mm),
+``surface_pos`` (S, 3, N) per-surface hit points when ``--per-surface`` (default for
+N <= 200000), ``surface_names``, ``times_s``. One JSON line on stdout: seconds (median of
+--repeat runs after one full-size warm-up; only the trace is timed), rays_per_s, rms_spot_um
+(about the centroid on the retina / image surface, alive rays), rays_alive, plus context.
 """
 
 from __future__ import annotations
@@ -212,7 +213,6 @@ def paraxial_check(ps: PeerSystem) -> dict:
         "power_D": 1000.0 * n_img / f2,
         "image_focal_length_mm": f2,
         "bfd_mm": last_t + F2,
-        "epd_per_stop_d": None,
     }
     zs = [float(np.asarray(s.geometry.cs.z).ravel()[0]) for s in list(o.surfaces)[1:]]
     out["vertex_z_mm"] = zs
@@ -277,7 +277,7 @@ def native_trace_timing(ps: PeerSystem, n: int, pupil: float, wl_um: float, repe
     """optiland's own path: Optic.trace(Hx=0, Hy=0, ...) with its ray generator."""
     o = ps.optic
     o.set_aperture(aperture_type="EPD", value=float(pupil))
-    o.trace(0.0, 0.0, wl_um, num_rays=min(n, 10_000), distribution="random", record=False)
+    o.trace(0.0, 0.0, wl_um, num_rays=n, distribution="random", record=False)  # warm-up
     times = []
     rays = None
     for _ in range(max(1, repeat)):
@@ -366,17 +366,20 @@ def main(argv=None) -> int:
     n = pos0.shape[1]
     wl_um = wl_nm / 1000.0
 
-    # --- timing: one warm-up (numba compile of optiland's conic root), then medians
-    warm = min(n, 10_000)
-    trace(ps, pos0[:, :warm].copy(), dir0[:, :warm].copy(), wl_um, record=False)
-    times = []
+    # --- timing: one full-size warm-up (numba compile / cache load of optiland's conic
+    # root, allocator and page warm-up), then the median of --repeat runs
+    trace(ps, pos0.copy(), dir0.copy(), wl_um, record=False)
+    # timed region: optic.surfaces.trace only (the RealRays container is built outside,
+    # as vrr-clinic's bundle is built outside its timed trace)
+    times, cpu = [], []
     rays = None
     for _ in range(max(1, args.repeat)):
-        p, d = pos0.copy(), dir0.copy()
+        rays = make_rays(pos0.copy(), dir0.copy(), wl_um)
+        c0 = time.process_time()
         t0 = time.perf_counter()
-        rays = trace(ps, p, d, wl_um, record=False)
+        ps.surfaces.trace(rays, skip=1, record=False)
         times.append(time.perf_counter() - t0)
-        del p, d
+        cpu.append(time.process_time() - c0)
     sec = statistics.median(times)
 
     alive = alive_mask(rays)
@@ -391,13 +394,13 @@ def main(argv=None) -> int:
         "wavelength_nm": wl_nm,
         "seconds": sec,
         "seconds_all": times,
+        "cpu_seconds": statistics.median(cpu),
         "rays_per_s": n / sec,
         "surface_intersections_per_s": n * len(ps.names) / sec,
         "rms_spot_um": rms_spot_um(rays, alive),
         "rays_alive": int(alive.sum()),
         "paraxial": par,
         "clip": not args.no_clip,
-        "threads": os.environ.get("OMP_NUM_THREADS"),
     }
 
     if args.native:
@@ -408,6 +411,7 @@ def main(argv=None) -> int:
             "pos": np.stack([np.asarray(rays.x), np.asarray(rays.y), np.asarray(rays.z)]),
             "dir": np.stack([np.asarray(rays.L), np.asarray(rays.M), np.asarray(rays.N)]),
             "alive": alive,
+            "opl": np.asarray(rays.opd),
             "times_s": np.asarray(times),
             "surface_names": np.asarray(ps.names),
         }

@@ -59,6 +59,8 @@ def main(argv: list[str] | None = None) -> None:
         from typer._click import exceptions as cx
     except ImportError:  # pragma: no cover
         from click import exceptions as cx
+    exit_exc = getattr(cx, "Exit", typer.Exit)
+    abort_exc = getattr(cx, "Abort", typer.Abort)
 
     try:
         rv = app(args=argv, standalone_mode=False)
@@ -73,14 +75,17 @@ def main(argv: list[str] | None = None) -> None:
     except cx.UsageError as exc:
         sys.stderr.write(f"vrr: error: {_one_line(exc)}\n")
         sys.exit(2)
-    except cx.Exit as exc:
+    except exit_exc as exc:
         sys.exit(exc.exit_code)
-    except cx.Abort:
+    except abort_exc:
         sys.stderr.write("vrr: aborted\n")
         sys.exit(130)
     except (FileNotFoundError, IsADirectoryError, PermissionError) as exc:
         sys.stderr.write(f"vrr: error: {_one_line(exc)}\n")
         sys.exit(2)
+    except BrokenPipeError:  # e.g. `vrr --help | head`
+        sys.stderr.close()
+        sys.exit(0)
     sys.exit(rv if isinstance(rv, int) else 0)
 
 

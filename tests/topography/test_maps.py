@@ -73,7 +73,7 @@ def test_refractive_power_sphere_paraxial_and_aberration():
     assert p[0] == pytest.approx(337.5 / R, abs=0.01)
     # spherical aberration: a sphere's refractive power rises with r; exact trace value
     n = 1.3375
-    for r, pr in zip((2.0, 3.0), p[1:]):
+    for r, pr in zip((2.0, 3.0), p[1:], strict=True):
         i = np.arcsin(r / R)
         tr = np.arcsin(np.sin(i) / n)
         zf = R - np.sqrt(R * R - r * r) + r / np.tan(i - tr)

@@ -86,3 +86,4 @@ def register(app: typer.Typer, bench: typer.Typer) -> None:
     app.add_typer(lens_app, name="lens")
     app.add_typer(eye_app, name="eye")
     bench.command("trace")(bench_trace)
+    __import__("vrr_clinic.optics.psf_commands", fromlist=["register"]).register(app, bench)

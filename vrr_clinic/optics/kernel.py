@@ -668,45 +668,56 @@ def _trace_one(kinds, params, aux, n_med, grin, start, stop, px, py, pz, dx, dy,
     return px, py, pz, dx, dy, dz, opl, status
 
 
-def _trace_loop(kinds, params, aux, n_med, grin, start, stop, pos, dirs, opl, status, rec):
-    """Trace every ALIVE ray of (pos, dirs) in place through surfaces [start, stop).
-
-    ``pos``, ``dirs``: (3, N) float64; ``opl`` (N,), ``status`` (N,) uint8 are updated.
-    ``rec`` is (S, 3, N) to record each surface hit or (0, 3, 0) for none.
-    """
-    n = pos.shape[1]
-    for i in prange(n):
-        if status[i] != ALIVE:
-            continue
-        px, py, pz, dx, dy, dz, o, st = _trace_one(
-            kinds, params, aux, n_med, grin, start, stop,
-            pos[0, i], pos[1, i], pos[2, i], dirs[0, i], dirs[1, i], dirs[2, i], opl[i], rec, i,
-        )
-        ok = (math.isfinite(px) and math.isfinite(py) and math.isfinite(pz)
-              and math.isfinite(dx) and math.isfinite(dy) and math.isfinite(dz))
-        if st == ALIVE and not ok:
-            st = FAILED
-        if ok:
-            pos[0, i] = px
-            pos[1, i] = py
-            pos[2, i] = pz
-            dirs[0, i] = dx
-            dirs[1, i] = dy
-            dirs[2, i] = dz
-            opl[i] = o
-        status[i] = st
+@njit(cache=True, error_model="numpy")
+def _trace_index(i, kinds, params, aux, n_med, grin, start, stop, pos, dirs, opl, status, rec):
+    """Trace ray ``i`` of (pos, dirs) in place; a non-finite result becomes ``FAILED``."""
+    if status[i] != ALIVE:
+        return
+    px, py, pz, dx, dy, dz, o, st = _trace_one(
+        kinds, params, aux, n_med, grin, start, stop,
+        pos[0, i], pos[1, i], pos[2, i], dirs[0, i], dirs[1, i], dirs[2, i], opl[i], rec, i,
+    )
+    ok = (math.isfinite(px) and math.isfinite(py) and math.isfinite(pz)
+          and math.isfinite(dx) and math.isfinite(dy) and math.isfinite(dz))
+    if st == ALIVE and not ok:
+        st = FAILED
+    if ok:
+        pos[0, i] = px
+        pos[1, i] = py
+        pos[2, i] = pz
+        dirs[0, i] = dx
+        dirs[1, i] = dy
+        dirs[2, i] = dz
+        opl[i] = o
+    status[i] = st
 
 
+@njit(parallel=True, cache=True, error_model="numpy")
+def _trace_parallel(kinds, params, aux, n_med, grin, start, stop, pos, dirs, opl, status, rec):
+    for i in prange(pos.shape[1]):
+        _trace_index(i, kinds, params, aux, n_med, grin, start, stop, pos, dirs, opl, status,
+                     rec)
 
-_trace_parallel = njit(parallel=True, cache=True, error_model="numpy")(_trace_loop)
-_trace_serial = njit(parallel=False, cache=True, error_model="numpy")(_trace_loop)
 
-#: below this many rays the serial kernel wins (thread wake-up costs more than it saves)
-PARALLEL_MIN_RAYS = 8192
+@njit(cache=True, error_model="numpy")
+def _trace_serial(kinds, params, aux, n_med, grin, start, stop, pos, dirs, opl, status, rec):
+    for i in range(pos.shape[1]):
+        _trace_index(i, kinds, params, aux, n_med, grin, start, stop, pos, dirs, opl, status,
+                     rec)
+
+
+#: below this many rays the serial kernel wins: waking the thread pool costs more than it
+#: saves (and far more on a loaded machine)
+PARALLEL_MIN_RAYS = 32768
 
 
 def trace_kernel(kinds, params, aux, n_med, grin, start, stop, pos, dirs, opl, status, rec):
-    """Trace in place (see :func:`_trace_loop`); parallel over rays for large bundles."""
+    """Trace every ALIVE ray of (pos, dirs) in place through surfaces [start, stop).
+
+    ``pos``, ``dirs``: (3, N) float64; ``opl`` (N,), ``status`` (N,) uint8 are updated.
+    ``rec`` is (S, 3, N) to record each surface hit or (0, 3, 0) for none. Parallel over
+    rays for large bundles, serial for small ones.
+    """
     fn = _trace_parallel if pos.shape[1] >= PARALLEL_MIN_RAYS else _trace_serial
     fn(kinds, params, aux, n_med, grin, start, stop, pos, dirs, opl, status, rec)
 

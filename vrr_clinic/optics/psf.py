@@ -42,10 +42,11 @@ import numba
 import numpy as np
 
 from ..errors import UserError, atomic_path
+from . import psf_kernels as PK
 from .correction import Correction
 from .rays import ALIVE, RayBundle
-from . import psf_kernels as PK
 from .sampling import PATTERNS, disk_points
+from .surfaces import IdealLens
 
 __all__ = ["PSFResult", "geometric_psf", "airy_bin_fraction", "pupil_launch", "Launch",
            "retina_scale_mm_per_rad", "MAX_SIZE_PX", "DEFAULT_BIN_ARCMIN"]
@@ -58,9 +59,15 @@ N_AZIMUTHS = 24
 
 
 # =============================================================================== Airy
-def _airy_radial(theta_rad, radius_mm, wavelength_nm, apod_rho=None, nr=400):
+@lru_cache(maxsize=4)
+def _gauss_legendre(n: int):
+    return np.polynomial.legendre.leggauss(n)
+
+
+def _airy_radial(theta_rad, radius_mm, wavelength_nm, apod_rho=None, nr=128):
     """Diffraction-limited PSF per steradian of a circular pupil (energy 1), optionally with
-    a Stiles–Crawford amplitude apodisation sqrt(10^(−ρ r²))."""
+    a Stiles–Crawford amplitude apodisation sqrt(10^(−ρ r²)) (Hankel transform by
+    ``nr``-point Gauss–Legendre on a 1-D radial grid, cubic-spline interpolated)."""
     lam = wavelength_nm * 1e-6  # mm
     th = np.asarray(theta_rad, dtype=np.float64)
     if apod_rho is None:
@@ -70,21 +77,20 @@ def _airy_radial(theta_rad, radius_mm, wavelength_nm, apod_rho=None, nr=400):
         with np.errstate(invalid="ignore", divide="ignore"):
             f = np.where(v == 0, 1.0, 2.0 * j1(v) / np.where(v == 0, 1.0, v))
         return math.pi * radius_mm**2 / lam**2 * f * f
+    from scipy.interpolate import CubicSpline
     from scipy.special import j0
 
-    x, wq = np.polynomial.legendre.leggauss(nr)
+    x, wq = _gauss_legendre(nr)
     r = 0.5 * radius_mm * (x + 1.0)
     wr = 0.5 * radius_mm * wq
     amp = np.sqrt(10.0 ** (-apod_rho * r * r))
     power = float(np.sum(wr * amp * amp * 2.0 * math.pi * r))
     k = 2.0 * math.pi / lam
-    flat = th.ravel()
-    out = np.empty(flat.size)
-    for s in range(0, flat.size, 2048):
-        t = flat[s:s + 2048]
-        field_ = (j0(k * np.outer(t, r)) * (amp * 2.0 * math.pi * r * wr)).sum(axis=1)
-        out[s:s + 2048] = field_ * field_ / (lam * lam * power)
-    return out.reshape(th.shape)
+    tmax = float(th.max()) if th.size else 0.0
+    grid = np.linspace(0.0, tmax if tmax > 0 else 1e-12, 512)
+    field_ = j0(k * np.outer(grid, r)) @ (amp * 2.0 * math.pi * r * wr)
+    prof = field_ * field_ / (lam * lam * power)
+    return CubicSpline(grid, prof)(th)
 
 
 @lru_cache(maxsize=512)
@@ -191,8 +197,8 @@ def pupil_launch(system, wavelength_nm: float, *, field_deg=(0.0, 0.0),
     r_iris = float(itf.semi_diameter_mm)
     centre = np.array(itf.decenter_mm, dtype=np.float64)
     z_plane = system.z_first_mm - 1.0 if z_plane_mm is None else z_plane_mm
-    if z_plane_mm is None and system.interfaces[0].surface.__class__.__name__ == "IdealLens":
-        z_plane = system.z_first_mm
+    if z_plane_mm is None and isinstance(system.interfaces[0].surface, IdealLens):
+        z_plane = system.z_first_mm  # start on the correcting lens
     tx, ty = math.tan(math.radians(field_deg[0])), math.tan(math.radians(field_deg[1]))
     point = None
     if math.isfinite(object_distance_mm):
@@ -201,12 +207,15 @@ def pupil_launch(system, wavelength_nm: float, *, field_deg=(0.0, 0.0),
         if -d >= z_plane:
             raise UserError("the object must lie in front of the correction lens and the eye")
     # initial guess: straight line aimed at the paraxial entrance pupil centre
-    try:
-        ep = system.paraxial(wavelength_nm).entrance_pupil
-        z_ep = system.z_first_mm + (ep.position_mm if ep else 3.0)
-        r_ep = 0.5 * ep.diameter_mm if ep else 0.5 * pupil_hint_mm
-    except ValueError:
-        z_ep, r_ep = 3.0, 0.5 * pupil_hint_mm
+    z_ep, r_ep = 3.0, 0.5 * pupil_hint_mm
+    if point is not None or tx or ty:
+        try:
+            ep = system.paraxial(wavelength_nm).entrance_pupil
+            if ep is not None:
+                z_ep = system.z_first_mm + ep.position_mm
+                r_ep = 0.5 * ep.diameter_mm
+        except ValueError:
+            pass
     if point is None:
         h0 = np.array([-tx * (z_ep - z_plane), -ty * (z_ep - z_plane)])
     else:
@@ -246,7 +255,8 @@ def _pupil_margin(system, lau: Launch, wavelength_nm: float) -> float:
     lo = np.full(N_AZIMUTHS, 0.7)
     hi = np.full(N_AZIMUTHS, 1.3)
     nr = 64
-    for _ in range(2):
+    refined = 0
+    for _ in range(8):
         t = np.linspace(0.0, 1.0, nr)
         rad = lo[:, None] + (hi - lo)[:, None] * t[None, :]  # (az, nr)
         b = lau.rays((rad * c[:, None]).ravel(), (rad * s[:, None]).ravel(), wavelength_nm)
@@ -254,12 +264,17 @@ def _pupil_margin(system, lau: Launch, wavelength_nm: float) -> float:
         ok = (b.status == ALIVE).reshape(N_AZIMUTHS, nr)
         # last alive radius per azimuth (the pupil is star-shaped about the chief ray)
         last = np.where(ok.any(axis=1), nr - 1 - np.argmax(ok[:, ::-1], axis=1), 0)
-        if np.any(last == nr - 1):  # still alive at the top: widen
-            hi = np.where(last == nr - 1, hi * 1.5, hi)
-            lo = np.where(last == nr - 1, rad[np.arange(N_AZIMUTHS), last], lo)
+        rows = np.arange(N_AZIMUTHS)
+        if np.any(last == nr - 1):  # still alive at the top: widen those azimuths
+            top = last == nr - 1
+            lo = np.where(top, hi, lo)
+            hi = np.where(top, hi * 1.5, hi)
             continue
         step = (hi - lo) / (nr - 1)
-        lo, hi = rad[np.arange(N_AZIMUTHS), last], rad[np.arange(N_AZIMUTHS), last] + step
+        lo, hi = rad[rows, last], rad[rows, last] + step
+        refined += 1
+        if refined == 2:
+            break
     return float(hi.max() + 2e-4)
 
 
@@ -399,6 +414,15 @@ def load_psf_npz(path: str | Path) -> tuple[np.ndarray, dict]:
 @lru_cache(maxsize=6)
 def _unit_pattern(n: int, pattern: str, seed: int) -> tuple[np.ndarray, np.ndarray]:
     u, v = disk_points(n, 1.0, pattern, seed)
+    if pattern == "sobol":
+        # the even/odd halves of a Sobol sequence are the two halves of the square (index
+        # parity sets the top bit of x); interleave its first and second halves instead, so
+        # that the parity split used for the error estimate gives two nets of the pupil
+        h = (n + 1) // 2
+        order = np.empty(n, dtype=np.int64)
+        order[0::2] = np.arange(h)
+        order[1::2] = np.arange(h, n)
+        u, v = u[order], v[order]
     u = np.ascontiguousarray(u)
     v = np.ascontiguousarray(v)
     u.setflags(write=False)
@@ -451,7 +475,7 @@ class _Chunk:
     stride: int  # ... and the step between its samples
 
 
-def trace_chunks(eye, sys_, lau: Launch, u_all, v_all, wls, stiles_crawford: bool,
+def trace_chunks(sys_, lau: Launch, u_all, v_all, wls, stiles_crawford: bool,
                  pupil_mm: float) -> list[_Chunk]:
     """Trace the (already margin-scaled) unit-disc sample, wavelength k taking the samples
     k, k + K, k + 2K, … (interleaved), in chunks of at most ``CHUNK_RAYS`` rays."""
@@ -470,14 +494,6 @@ def trace_chunks(eye, sys_, lau: Launch, u_all, v_all, wls, stiles_crawford: boo
             out.append(_Chunk(b.pos, b.status, np.ascontiguousarray(w), k, k + s * nw, nw))
             del b
     return out
-
-
-def _stats_over(chunks, fn, *args):
-    acc = None
-    for c in chunks:
-        r = fn(c, *args)
-        acc = r if acc is None else acc + r
-    return acc
 
 
 def geometric_psf(eye, *, wavelength_nm: float = 555.0, rays: int = 200_000,
@@ -523,51 +539,52 @@ def geometric_psf(eye, *, wavelength_nm: float = 555.0, rays: int = 200_000,
                        pupil_hint_mm=eye.pupil_mm)
     margin = lau.margin * (1.005 if polychromatic else 1.0)  # chromatic pupil imaging
     u_all, v_all = _unit_pattern(rays, pattern, seed)
-    chunks = trace_chunks(eye, sys_, lau, u_all * margin, v_all * margin, wls,
+    chunks = trace_chunks(sys_, lau, u_all * margin, v_all * margin, wls,
                           stiles_crawford, eye.pupil_mm)
-    nt = numba.get_num_threads()
+    nt = numba.get_num_threads() if rays >= PK.PARALLEL_MIN else 1
     use_w = bool(stiles_crawford)
-
-    def cen(c):
-        return PK.centroid_sums(c.pos, c.status, c.sce, use_w, float(lum_w[c.k]), nt)
-
-    sw, sx, sy, sz, n_ok = _stats_over(chunks, cen)
-    n_ok = int(n_ok)
+    acc = np.zeros(11)
+    acc[5::2], acc[6::2] = np.inf, -np.inf
+    for c in chunks:  # pass 1: centroid and bounding box
+        r = PK.centroid_bbox(c.pos, c.status, c.sce, use_w, float(lum_w[c.k]), nt)
+        acc[:5] += r[:5]
+        acc[5::2] = np.minimum(acc[5::2], r[5::2])
+        acc[6::2] = np.maximum(acc[6::2], r[6::2])
+    sw, n_ok = float(acc[0]), int(acc[4])
     if n_ok == 0 or not sw > 0:
         raise UserError("no ray reached the retina (check the pupil, field and correction)")
-    centroid = (np.array([sx, sy, sz]) / sw if center_mm is None
+    centroid = (acc[1:4] / sw if center_mm is None
                 else np.asarray(center_mm, dtype=np.float64))
     e1, e2 = _tangent_basis(eye_sys, centroid)
-
-    def spread(c):
-        return PK.spread_stats(c.pos, c.status, c.sce, use_w, float(lum_w[c.k]), centroid,
-                               e1, e2, c.base, c.stride, nt)
-
-    st = np.zeros(5)
-    for c in chunks:
-        r = spread(c)
-        st[:4] += r[:4]
-        st[4] = max(st[4], r[4])
-    mx = float(st[4])
+    # extent bound: the tangent coordinates are linear, so the box corners bound them
+    corners = np.array(np.meshgrid(acc[5:7], acc[7:9], acc[9:11])).reshape(3, -1) \
+        - centroid[:, None]
+    mx_bound = float(max(np.abs(e1 @ corners).max(), np.abs(e2 @ corners).max()))
     bin_mm = bin_arcmin / ARCMIN_PER_RAD * scale
     if size_px is None:
-        half = min(int(math.ceil(mx / bin_mm + 0.5)) + 1, MAX_SIZE_PX // 2)
+        half = min(int(math.ceil(mx_bound / bin_mm + 0.5)) + 1, MAX_SIZE_PX // 2)
     else:
         half = int(size_px) // 2
     s_full = 2 * half + 1
+    rmax = math.sqrt(2.0) * mx_bound * 1.000001 + 1e-12
+    nb = 16384
+    rad = np.zeros((3, nb))
+    st = np.zeros(5)
 
-    def hist_with(weights_k):
+    def hist_with(weights_k, radial):
         h = np.zeros((2, s_full, s_full))
-        for c in chunks:
-            PK.histogram(c.pos, c.status, c.sce, use_w, float(weights_k[c.k]), centroid, e1,
-                         e2, c.base, c.stride, 1.0 / bin_mm, half, False, nt, h)
+        for c in chunks:  # pass 2: 2-D and radial histograms, second moments
+            PK.histogram_full(c.pos, c.status, c.sce, use_w, float(weights_k[c.k]), centroid,
+                              e1, e2, c.base, c.stride, 1.0 / bin_mm, half, nt, h,
+                              nb / rmax, nb if radial else 0, rad, st if radial else
+                              np.zeros(5))
         if size_px is not None and size_px % 2 == 0:  # even size: drop the last row/column
             h = h[:, :size_px, :size_px]
         return h
 
-    hist = hist_with(lum_w)
+    hist = hist_with(lum_w, True)
     full = hist[0] + hist[1]
-    total = float(sw)
+    total = sw
     in_grid = float(full.sum())
     psf = full / in_grid if in_grid > 0 else full
     iy, ix = np.unravel_index(int(np.argmax(full)), full.shape)
@@ -575,7 +592,7 @@ def geometric_psf(eye, *, wavelength_nm: float = 555.0, rays: int = 200_000,
     if polychromatic:  # diffraction reference: the same spectral weighting
         wsum = np.zeros(len(wls))
         for c in chunks:
-            wsum[c.k] += PK.centroid_sums(c.pos, c.status, c.sce, use_w, float(lum_w[c.k]),
+            wsum[c.k] += PK.centroid_bbox(c.pos, c.status, c.sce, use_w, float(lum_w[c.k]),
                                           nt)[0]
         ref = float(sum(wsum[k] * airy_bin_fraction(float(eye.pupil_mm), float(wl),
                                                     float(bin_arcmin), bool(stiles_crawford))
@@ -587,7 +604,7 @@ def geometric_psf(eye, *, wavelength_nm: float = 555.0, rays: int = 200_000,
     # --- spread figures and the error estimate from the even / odd halves
     wa, wb = float(st[0]), float(st[1])
     rms_mm = math.sqrt((st[2] + st[3]) / total)
-    ee = _ee_radii(chunks, use_w, lum_w, centroid, e1, e2, math.sqrt(2.0) * mx + 1e-12, nt)
+    ee = _radial_quantiles(rad, rmax / nb)
     errs: dict = {"method": "half the difference of the even- and odd-index half samples"}
     if wa > 0 and wb > 0:
         ha, hb = hist[0] / wa, hist[1] / wb
@@ -604,7 +621,7 @@ def geometric_psf(eye, *, wavelength_nm: float = 555.0, rays: int = 200_000,
     if rgb_w is not None:
         rgb = np.zeros((3,) + full.shape)
         for ch in range(3):
-            hc = hist_with(rgb_w[ch])
+            hc = hist_with(rgb_w[ch], False)
             tot = hc.sum()
             rgb[ch] = (hc[0] + hc[1]) / tot if tot > 0 else hc[0]
     corr_txt = None
@@ -623,42 +640,18 @@ def geometric_psf(eye, *, wavelength_nm: float = 555.0, rays: int = 200_000,
         correction=corr_txt, errors=errs)
 
 
-def _ee_radii(chunks, use_w, lum_w, centroid, e1, e2, rmax, nt, q=0.5):
-    """50 % encircled-energy radius (mm) of all rays and of the two halves: a 4096-bin
-    radial histogram, then 4096 sub-bins over the 6 bins around the full sample's median
-    (linear interpolation inside a bin; resolution ~rmax / 2.8e6)."""
-
-    def radial(lo, hi, n):
-        out = np.zeros((3, n))
-        below = np.zeros(3)
-        for c in chunks:
-            PK.radial_hist(c.pos, c.status, c.sce, use_w, float(lum_w[c.k]), centroid, e1, e2,
-                           c.base, c.stride, lo, hi, n, nt, out, below)
-        return out, below
-
-    def quantiles(h, below, lo, width, totals):
-        res = []
-        for row in range(3):
-            tot = totals[row]
-            cum = below[row] + np.cumsum(h[row])
-            if tot <= 0 or not (below[row] <= q * tot <= cum[-1]):
-                res.append(float("nan"))
-                continue
-            k = min(int(np.searchsorted(cum, q * tot)), h.shape[1] - 1)
-            prev = cum[k - 1] if k > 0 else below[row]
-            frac = (q * tot - prev) / h[row, k] if h[row, k] > 0 else 0.5
-            res.append(lo + (k + frac) * width)
-        return res
-
-    nb = 4096
-    h, below = radial(0.0, rmax, nb)
-    totals = below + h.sum(axis=1)
-    coarse = quantiles(h, below, 0.0, rmax / nb, totals)
-    if not math.isfinite(coarse[0]):
-        return coarse
-    k0 = int(coarse[0] / (rmax / nb))
-    lo = max(0, k0 - 2) * rmax / nb
-    hi = min(nb, k0 + 4) * rmax / nb
-    h2, b2 = radial(lo, hi, 4096)
-    fine = quantiles(h2, b2, lo, (hi - lo) / 4096, totals)
-    return [f if math.isfinite(f) else c for f, c in zip(fine, coarse, strict=True)]
+def _radial_quantiles(rad: np.ndarray, width: float, q: float = 0.5) -> list[float]:
+    """Radius (mm) enclosing the fraction ``q`` of the weight, for each row of a radial
+    histogram (all rays, even half, odd half); linear inside the bin."""
+    res = []
+    for row in rad:
+        tot = float(row.sum())
+        if tot <= 0:
+            res.append(float("nan"))
+            continue
+        cum = np.cumsum(row)
+        k = min(int(np.searchsorted(cum, q * tot)), row.size - 1)
+        prev = cum[k - 1] if k > 0 else 0.0
+        frac = (q * tot - prev) / row[k] if row[k] > 0 else 0.5
+        res.append((k + frac) * width)
+    return res

@@ -15,7 +15,10 @@ import math
 import numpy as np
 from numba import njit, prange
 
-PARALLEL_MIN = 20_000  # below this many rays the serial kernels are faster (thread wake-up)
+#: below this many rays the kernels run on one thread: a parallel region costs a thread
+#: wake-up, which on a loaded machine is 10-100 ms (measured: 100k rays, 2 threads 130 ms,
+#: 1 thread 1 ms, on the shared 2-core box at load 9)
+PARALLEL_MIN = 200_000
 
 
 @njit(cache=True, inline="always")
@@ -62,69 +65,6 @@ def launch_ser(u, v, h0x, h0y, l00, l01, l10, l11, point, ax, ay, px, py, pz, z_
                     z_plane, pos, dirs)
 
 
-@njit(parallel=True, cache=True)
-def centroid_sums(pos, status, w, use_w, wscale, nt):
-    """(Σw, Σw x, Σw y, Σw z, count) over alive rays."""
-    n = pos.shape[1]
-    part = np.zeros((nt, 5))
-    chunk = (n + nt - 1) // nt
-    for t in prange(nt):
-        lo = t * chunk
-        hi = min(n, lo + chunk)
-        a0 = 0.0
-        a1 = 0.0
-        a2 = 0.0
-        a3 = 0.0
-        c = 0.0
-        for i in range(lo, hi):
-            if status[i] != 0:
-                continue
-            wi = wscale * (w[i] if use_w else 1.0)
-            a0 += wi
-            a1 += wi * pos[0, i]
-            a2 += wi * pos[1, i]
-            a3 += wi * pos[2, i]
-            c += 1.0
-        part[t, 0] = a0
-        part[t, 1] = a1
-        part[t, 2] = a2
-        part[t, 3] = a3
-        part[t, 4] = c
-    return part.sum(axis=0)
-
-
-@njit(parallel=True, cache=True)
-def spread_stats(pos, status, w, use_w, wscale, origin, e1, e2, base, stride, nt):
-    """Per parity p: Σw (out[p]), Σw r² (out[2+p]); out[4] = max |tangent coordinate| (mm)."""
-    n = pos.shape[1]
-    part = np.zeros((nt, 5))
-    chunk = (n + nt - 1) // nt
-    for t in prange(nt):
-        lo = t * chunk
-        hi = min(n, lo + chunk)
-        for i in range(lo, hi):
-            if status[i] != 0:
-                continue
-            rx = pos[0, i] - origin[0]
-            ry = pos[1, i] - origin[1]
-            rz = pos[2, i] - origin[2]
-            a = rx * e1[0] + ry * e1[1] + rz * e1[2]
-            b = rx * e2[0] + ry * e2[1] + rz * e2[2]
-            wi = wscale * (w[i] if use_w else 1.0)
-            p = (base + stride * i) & 1
-            part[t, p] += wi
-            part[t, 2 + p] += wi * (a * a + b * b)
-            m = max(abs(a), abs(b))
-            if m > part[t, 4]:
-                part[t, 4] = m
-    out = np.zeros(5)
-    for t in range(nt):
-        for k in range(4):
-            out[k] += part[t, k]
-        out[4] = max(out[4], part[t, 4])
-    return out
-
-
 @njit(cache=True, inline="always")
 def _deposit(grid, p, fx, fy, s, wi, cic):
     if cic:
@@ -150,85 +90,242 @@ def _deposit(grid, p, fx, fy, s, wi, cic):
             grid[p, iy, ix] += wi
 
 
-@njit(parallel=True, cache=True)
-def histogram(pos, status, w, use_w, wscale, origin, e1, e2, base, stride, inv_bin, half,
-              cic, nt, out):
-    """Add alive rays to ``out`` (2, S, S), S = 2·half + 1, pixel pitch 1/inv_bin mm, pixel
-    (half, half) centred on ``origin``; plane = sample parity. ``cic``: bilinear deposit."""
+@njit(cache=True)
+def peak_fraction_ser(pos, status, w, use_w, e1, e2, inv_bin, max_half, cic):
+    """Serial one-call geometric-Strehl numerator for the correction search: weighted
+    centroid, tangent-plane extent, histogram (nearest pixel or cloud-in-cell) on a grid
+    centred on the centroid, and its peak. Returns (peak / Σw, Σw, alive count, Σw r²/Σw)."""
     n = pos.shape[1]
+    sw = 0.0
+    sx = 0.0
+    sy = 0.0
+    sz = 0.0
+    cnt = 0
+    for i in range(n):
+        if status[i] != 0:
+            continue
+        wi = w[i] if use_w else 1.0
+        sw += wi
+        sx += wi * pos[0, i]
+        sy += wi * pos[1, i]
+        sz += wi * pos[2, i]
+        cnt += 1
+    if cnt == 0 or sw <= 0.0:
+        return 0.0, 0.0, 0, 0.0
+    cx = sx / sw
+    cy = sy / sw
+    cz = sz / sw
+    mx = 0.0
+    swr2 = 0.0
+    for i in range(n):
+        if status[i] != 0:
+            continue
+        rx = pos[0, i] - cx
+        ry = pos[1, i] - cy
+        rz = pos[2, i] - cz
+        a = rx * e1[0] + ry * e1[1] + rz * e1[2]
+        b = rx * e2[0] + ry * e2[1] + rz * e2[2]
+        wi = w[i] if use_w else 1.0
+        swr2 += wi * (a * a + b * b)
+        m = max(abs(a), abs(b))
+        if m > mx:
+            mx = m
+    half = int(math.ceil(mx * inv_bin + 0.5)) + 1
+    if half > max_half:
+        half = max_half
     s = 2 * half + 1
-    priv = np.zeros((nt, 2, s, s))
-    chunk = (n + nt - 1) // nt
-    for t in prange(nt):
-        lo = t * chunk
-        hi = min(n, lo + chunk)
-        g = priv[t]
-        for i in range(lo, hi):
-            if status[i] != 0:
-                continue
-            rx = pos[0, i] - origin[0]
-            ry = pos[1, i] - origin[1]
-            rz = pos[2, i] - origin[2]
-            fx = (rx * e1[0] + ry * e1[1] + rz * e1[2]) * inv_bin + half
-            fy = (rx * e2[0] + ry * e2[1] + rz * e2[2]) * inv_bin + half
-            wi = wscale * (w[i] if use_w else 1.0)
-            _deposit(g, (base + stride * i) & 1, fx, fy, s, wi, cic)
-    for t in range(nt):
-        out += priv[t]
+    grid = np.zeros((1, s, s))
+    for i in range(n):
+        if status[i] != 0:
+            continue
+        rx = pos[0, i] - cx
+        ry = pos[1, i] - cy
+        rz = pos[2, i] - cz
+        fx = (rx * e1[0] + ry * e1[1] + rz * e1[2]) * inv_bin + half
+        fy = (rx * e2[0] + ry * e2[1] + rz * e2[2]) * inv_bin + half
+        wi = w[i] if use_w else 1.0
+        _deposit(grid, 0, fx, fy, s, wi, cic)
+    return grid.max() / sw, sw, cnt, swr2 / sw
 
 
 @njit(cache=True)
-def histogram_ser(pos, status, w, use_w, wscale, origin, e1, e2, base, stride, inv_bin, half,
-                  cic, out):
-    """Serial :func:`histogram` for small ray counts (the correction search)."""
+def _centroid_bbox_range(pos, status, w, use_w, wscale, lo, hi, out):
+    """Accumulate (Σw, Σw x, Σw y, Σw z, count, xmin, xmax, ymin, ymax, zmin, zmax) of the
+    alive rays lo … hi-1 into ``out`` (scalar locals: no false sharing)."""
+    s0 = 0.0
+    s1 = 0.0
+    s2 = 0.0
+    s3 = 0.0
+    cnt = 0.0
+    x0 = np.inf
+    x1 = -np.inf
+    y0 = np.inf
+    y1 = -np.inf
+    z0 = np.inf
+    z1 = -np.inf
+    for i in range(lo, hi):
+        if status[i] != 0:
+            continue
+        wi = wscale * (w[i] if use_w else 1.0)
+        x = pos[0, i]
+        y = pos[1, i]
+        z = pos[2, i]
+        s0 += wi
+        s1 += wi * x
+        s2 += wi * y
+        s3 += wi * z
+        cnt += 1.0
+        x0 = min(x0, x)
+        x1 = max(x1, x)
+        y0 = min(y0, y)
+        y1 = max(y1, y)
+        z0 = min(z0, z)
+        z1 = max(z1, z)
+    out[0] = s0
+    out[1] = s1
+    out[2] = s2
+    out[3] = s3
+    out[4] = cnt
+    out[5] = x0
+    out[6] = x1
+    out[7] = y0
+    out[8] = y1
+    out[9] = z0
+    out[10] = z1
+
+
+@njit(cache=True)
+def _merge_bbox(part):
+    out = np.zeros(11)
+    for k in range(3):
+        out[5 + 2 * k] = np.inf
+        out[6 + 2 * k] = -np.inf
+    for t in range(part.shape[0]):
+        for k in range(5):
+            out[k] += part[t, k]
+        for k in range(3):
+            out[5 + 2 * k] = min(out[5 + 2 * k], part[t, 5 + 2 * k])
+            out[6 + 2 * k] = max(out[6 + 2 * k], part[t, 6 + 2 * k])
+    return out
+
+
+@njit(parallel=True, cache=True)
+def _centroid_bbox_par(pos, status, w, use_w, wscale, nt):
     n = pos.shape[1]
+    part = np.zeros((nt, 11))
+    chunk = (n + nt - 1) // nt
+    for t in prange(nt):
+        _centroid_bbox_range(pos, status, w, use_w, wscale, t * chunk,
+                             min(n, (t + 1) * chunk), part[t])
+    return _merge_bbox(part)
+
+
+@njit(cache=True)
+def _centroid_bbox_ser(pos, status, w, use_w, wscale):
+    part = np.zeros((1, 11))
+    _centroid_bbox_range(pos, status, w, use_w, wscale, 0, pos.shape[1], part[0])
+    return _merge_bbox(part)
+
+
+def centroid_bbox(pos, status, w, use_w, wscale, nt):
+    """(Σw, Σw x, Σw y, Σw z, count, xmin, xmax, ymin, ymax, zmin, zmax) over alive rays;
+    ``nt`` = 1 runs on the calling thread (no parallel region at all)."""
+    if nt <= 1:
+        return _centroid_bbox_ser(pos, status, w, use_w, wscale)
+    return _centroid_bbox_par(pos, status, w, use_w, wscale, nt)
+
+
+@njit(cache=True)
+def _histogram_range(pos, status, w, use_w, wscale, origin, e1, e2, base, stride, inv_bin,
+                     half, lo, hi, g, gr, rad_scale, nb, pst):
     s = 2 * half + 1
-    for i in range(n):
+    w0 = 0.0
+    w1 = 0.0
+    q0 = 0.0
+    q1 = 0.0
+    mx = 0.0
+    for i in range(lo, hi):
         if status[i] != 0:
             continue
         rx = pos[0, i] - origin[0]
         ry = pos[1, i] - origin[1]
         rz = pos[2, i] - origin[2]
-        fx = (rx * e1[0] + ry * e1[1] + rz * e1[2]) * inv_bin + half
-        fy = (rx * e2[0] + ry * e2[1] + rz * e2[2]) * inv_bin + half
+        a = rx * e1[0] + ry * e1[1] + rz * e1[2]
+        b = rx * e2[0] + ry * e2[1] + rz * e2[2]
         wi = wscale * (w[i] if use_w else 1.0)
-        _deposit(out, (base + stride * i) & 1, fx, fy, s, wi, cic)
+        par = (base + stride * i) & 1
+        ix = int(math.floor(a * inv_bin + half + 0.5))
+        iy = int(math.floor(b * inv_bin + half + 0.5))
+        if ix >= 0 and ix < s and iy >= 0 and iy < s:
+            g[par, iy, ix] += wi
+        r2 = a * a + b * b
+        if par == 0:
+            w0 += wi
+            q0 += wi * r2
+        else:
+            w1 += wi
+            q1 += wi * r2
+        mx = max(mx, max(abs(a), abs(b)))
+        if nb > 0:
+            k = int(math.sqrt(r2) * rad_scale)
+            if k < nb:
+                gr[0, k] += wi
+                gr[1 + par, k] += wi
+    pst[0] = w0
+    pst[1] = w1
+    pst[2] = q0
+    pst[3] = q1
+    pst[4] = mx
+
+
+@njit(cache=True)
+def _histogram_merge(priv, prad, pst, out, rad, stats, nb):
+    for t in range(priv.shape[0]):
+        out += priv[t]
+        if nb > 0:
+            rad += prad[t]
+        for k in range(4):
+            stats[k] += pst[t, k]
+        stats[4] = max(stats[4], pst[t, 4])
 
 
 @njit(parallel=True, cache=True)
-def radial_hist(pos, status, w, use_w, wscale, origin, e1, e2, base, stride, lo_r, hi_r, nb,
-                nt, out, below):
-    """Radial histogram of tangent-plane radius in [lo_r, hi_r) with ``nb`` bins, added to
-    ``out`` (3, nb): row 0 all rays, rows 1, 2 the even / odd halves; ``below`` (3,) gets the
-    weight under lo_r (r ≥ hi_r is dropped)."""
+def _histogram_par(pos, status, w, use_w, wscale, origin, e1, e2, base, stride, inv_bin,
+                   half, nt, out, rad_scale, nb, rad, stats):
     n = pos.shape[1]
-    priv = np.zeros((nt, 3, nb))
-    pbel = np.zeros((nt, 3))
+    s = 2 * half + 1
+    priv = np.zeros((nt, 2, s, s))
+    prad = np.zeros((nt, 3, max(nb, 1)))
+    pst = np.zeros((nt, 5))
     chunk = (n + nt - 1) // nt
-    scale = nb / (hi_r - lo_r)
     for t in prange(nt):
-        lo = t * chunk
-        hi = min(n, lo + chunk)
-        for i in range(lo, hi):
-            if status[i] != 0:
-                continue
-            rx = pos[0, i] - origin[0]
-            ry = pos[1, i] - origin[1]
-            rz = pos[2, i] - origin[2]
-            a = rx * e1[0] + ry * e1[1] + rz * e1[2]
-            b = rx * e2[0] + ry * e2[1] + rz * e2[2]
-            r = math.sqrt(a * a + b * b)
-            wi = wscale * (w[i] if use_w else 1.0)
-            p = 1 + ((base + stride * i) & 1)
-            if r < lo_r:
-                pbel[t, 0] += wi
-                pbel[t, p] += wi
-            elif r < hi_r:
-                k = int((r - lo_r) * scale)
-                if k >= nb:
-                    k = nb - 1
-                priv[t, 0, k] += wi
-                priv[t, p, k] += wi
-    for t in range(nt):
-        out += priv[t]
-        below += pbel[t]
+        _histogram_range(pos, status, w, use_w, wscale, origin, e1, e2, base, stride,
+                         inv_bin, half, t * chunk, min(n, (t + 1) * chunk), priv[t], prad[t],
+                         rad_scale, nb, pst[t])
+    _histogram_merge(priv, prad, pst, out, rad, stats, nb)
+
+
+@njit(cache=True)
+def _histogram_ser(pos, status, w, use_w, wscale, origin, e1, e2, base, stride, inv_bin,
+                   half, out, rad_scale, nb, rad, stats):
+    s = 2 * half + 1
+    priv = np.zeros((1, 2, s, s))
+    prad = np.zeros((1, 3, max(nb, 1)))
+    pst = np.zeros((1, 5))
+    _histogram_range(pos, status, w, use_w, wscale, origin, e1, e2, base, stride, inv_bin,
+                     half, 0, pos.shape[1], priv[0], prad[0], rad_scale, nb, pst[0])
+    _histogram_merge(priv, prad, pst, out, rad, stats, nb)
+
+
+def histogram_full(pos, status, w, use_w, wscale, origin, e1, e2, base, stride, inv_bin,
+                   half, nt, out, rad_scale, nb, rad, stats):
+    """One pass: nearest-pixel 2-D histogram ``out`` (2, S, S) by sample parity, radial
+    histogram ``rad`` (3, nb) of tangent-plane radius (bin = 1/rad_scale mm; row 0 all, rows
+    1–2 the halves; nb = 0 skips it) and ``stats`` += (Σw even, Σw odd, Σw r² even,
+    Σw r² odd, max |coordinate|). ``nt`` = 1 runs on the calling thread."""
+    if nt <= 1:
+        _histogram_ser(pos, status, w, use_w, wscale, origin, e1, e2, base, stride, inv_bin,
+                       half, out, rad_scale, nb, rad, stats)
+    else:
+        _histogram_par(pos, status, w, use_w, wscale, origin, e1, e2, base, stride, inv_bin,
+                       half, nt, out, rad_scale, nb, rad, stats)

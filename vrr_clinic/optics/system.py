@@ -146,6 +146,7 @@ class SequentialSystem:
         object.__setattr__(self, "interfaces", tuple(self.interfaces))
         if not self.interfaces:
             raise ValueError("a system needs at least one surface")
+        object.__setattr__(self, "_packed", {})  # wavelength -> kernel arrays (not a field)
 
     # -- geometry -------------------------------------------------------------------------
     @property
@@ -179,7 +180,17 @@ class SequentialSystem:
 
     # -- packing for the kernel -----------------------------------------------------------
     def pack(self, wavelength_nm: float):
-        """Kernel arrays (kinds, params, aux, n_med, grin) at one wavelength."""
+        """Kernel arrays (kinds, params, aux, n_med, grin) at one wavelength (cached; the
+        system is immutable, so the arrays must not be modified)."""
+        key = float(wavelength_nm)
+        hit = self._packed.get(key)
+        if hit is None:
+            hit = self._pack(key)
+            if len(self._packed) < 64:
+                self._packed[key] = hit
+        return hit
+
+    def _pack(self, wavelength_nm: float):
         ns = len(self.interfaces)
         kinds = np.zeros(ns, dtype=np.int64)
         params = np.zeros((ns, K.NPARAM))
@@ -225,7 +236,8 @@ class SequentialSystem:
         stop = len(self.interfaces) if stop is None else stop
         ns = len(self.interfaces)
         hits = np.full((ns, 3, b.n), np.nan) if record else np.zeros((0, 3, 0))
-        wls = np.unique(b.wavelength_nm)
+        w = b.wavelength_nm
+        wls = w[:1] if b.n and (w == w[0]).all() else np.unique(w)
         for wl in wls:
             arrays = self.pack(float(wl))
             if len(wls) == 1:

@@ -1,17 +1,18 @@
 """Realistic camera and eye: film or retina + a sequential system, traced backward.
 
-pbrt-style. For each film (retina) radius bin the exit-pupil bounds are precomputed by
-tracing a grid of rays from film points to the plane of the rear element and keeping the
-bounding box of those that get out; samples are then drawn only inside those bounds (rotated
-to the film point's azimuth). Each camera ray carries the radiometric weight
-cos(theta_film) cos(theta_pupil) A_bounds / d^2 (= cos^4 theta A / z^2 for a flat film), so the
+pbrt-style. For each film (retina) radius bin the exit pupil is precomputed by tracing a grid
+of rays from film points to the plane of the rear element: its bounding box and the mask of
+grid cells the rays get out through; camera rays are then drawn only inside that mask
+(rotated to the film point's azimuth). Each camera ray carries the radiometric weight
+cos(theta_film) cos(theta_pupil) A_mask / d^2 (= cos^4 theta A / z^2 for a flat film), so the
 pixel value is the irradiance E = integral L cos theta d omega, in lux for radiance in cd/m^2
 (times (n_image / n_object)^2: radiance in a medium scales with n^2).
 
-Sampling: jittered strata over the pixel (or receptor aperture) and over the pupil bounds,
-counter-based random numbers (reproducible per seed); an optional second pass adds samples
-to the pixels whose standard error is highest. Point emitters are light-traced forward from
-the source through the same optics and splatted onto the film / retina.
+Sampling: jittered strata over the pixel (or receptor aperture) and over the pupil mask,
+paired by a random permutation per pixel, counter-based random numbers (reproducible per
+seed); an optional second pass adds samples to the pixels whose standard error is highest.
+Point emitters are light-traced forward from the source through the same optics and splatted
+onto the film / retina (or the receptors of a mosaic).
 """
 
 from __future__ import annotations
@@ -104,6 +105,8 @@ def make_camera(spec: str, *, eye_file: str | None = None, focus_m: float | None
         if focus_m is not None:
             cam = focus_eye(cam, src, focus_m, pup, curved_retina, correction, refine_focus)
         return cam
+    if correction is not None:
+        raise UserError("a spectacle / contact correction applies to eyes only")
     if pupil_mm is not None:
         raise UserError("--pupil is for eyes; use --aperture-mm for a camera lens")
     if key_ not in BUNDLED_LENSES and not key_.endswith((".dat", ".txt", ".lens")):
@@ -132,10 +135,13 @@ def make_camera(spec: str, *, eye_file: str | None = None, focus_m: float | None
 
 
 def camera_from_system(system, wavelength_nm: float, *, is_eye: bool = False,
-                       name: str = "system", film_diag_mm: float = 35.0) -> Camera:
-    """Wrap any :class:`SequentialSystem` ending with an image surface as a camera."""
+                       name: str = "system", film_diag_mm: float = 35.0,
+                       tabulate: bool = False, eye=None) -> Camera:
+    """Wrap any :class:`SequentialSystem` ending with an image surface as a camera
+    (``tabulate``: treat every curved surface as a tabulated sag, for testing)."""
     return Camera(system, name, is_eye, float(wavelength_nm),
-                  OP.optics_path(system, wavelength_nm), film_diag_mm=film_diag_mm)
+                  OP.optics_path(system, wavelength_nm, tabulate=tabulate),
+                  film_diag_mm=film_diag_mm, eye=eye)
 
 
 def _eye_camera(eye, wl: float, curved_retina: bool, correction) -> Camera:
@@ -159,8 +165,8 @@ def _eye_camera(eye, wl: float, curved_retina: bool, correction) -> Camera:
 
 
 @njit(cache=True, parallel=True)
-def _forward_kernel(kinds, params, aux, n_med, img_c, img_k, img_z, img_sd, src, at_inf,
-                    disk_z, disk_r, nside, seed, hits, wts):
+def _forward_kernel(Tf, G, img_c, img_k, img_z, img_sd, src, at_inf,
+                    disk_z, disk_r, back_mm, nside, seed, hits, wts):
     """Rays from a point source (or a direction at infinity) through a disk on the plane
     z = disk_z, stratified on an nside x nside grid mapped to the disk; record image hits."""
     n = nside * nside
@@ -191,9 +197,9 @@ def _forward_kernel(kinds, params, aux, n_med, img_c, img_k, img_z, img_sd, src,
                 hits[0, k] = np.nan
                 hits[1, k] = np.nan
                 continue
-            px = tx - dx / dz * 1.0
-            py = ty - dy / dz * 1.0
-            pz = disk_z - 1.0
+            px = tx - dx / dz * back_mm
+            py = ty - dy / dz * back_mm
+            pz = disk_z - back_mm
         else:
             px, py, pz = src[0], src[1], src[2]
             dx = tx - px
@@ -203,11 +209,10 @@ def _forward_kernel(kinds, params, aux, n_med, img_c, img_k, img_z, img_sd, src,
             dx /= nn
             dy /= nn
             dz /= nn
-        qx, qy, qz, ex, ey, ez, st, _ = OP.trace_path(kinds, params, aux, n_med, False,
-                                                      px, py, pz, dx, dy, dz)
+        qx, qy, qz, ex, ey, ez, st = OP.trace_table(Tf, G, px, py, pz, dx, dy, dz)
         ok = st == OP.ALIVE
         if ok:
-            t = OP._conic_hit(img_c, img_k, qx, qy, qz - img_z, ex, ey, ez)
+            t = OP.conic_hit(img_c, img_k, qx, qy, qz - img_z, ex, ey, ez)
             if t < 0.0:
                 ok = False
             else:
@@ -226,19 +231,16 @@ def _forward_kernel(kinds, params, aux, n_med, img_c, img_k, img_z, img_sd, src,
             wts[k] = 0.0
 
 
-def _forward_state(kinds, params, aux, n_med, src, at_inf, disk_z, disk_r, nside, seed,
-                   stop_before_image: bool):
+def _forward_state(Tf, G, src, at_inf, disk_z, disk_r, back_mm, nside, seed):
     """Forward-trace; return image-space positions+directions after the last surface."""
     n = nside * nside
     out = np.full((6, n), np.nan)
-    _forward_state_kernel(kinds, params, aux, n_med, src, at_inf, disk_z, disk_r, nside,
-                          seed, out)
+    _forward_state_kernel(Tf, G, src, at_inf, disk_z, disk_r, back_mm, nside, seed, out)
     return out
 
 
 @njit(cache=True, parallel=True)
-def _forward_state_kernel(kinds, params, aux, n_med, src, at_inf, disk_z, disk_r, nside,
-                          seed, out):
+def _forward_state_kernel(Tf, G, src, at_inf, disk_z, disk_r, back_mm, nside, seed, out):
     n = nside * nside
     for k in prange(n):
         kk = key(seed, k, 11)
@@ -250,9 +252,9 @@ def _forward_state_kernel(kinds, params, aux, n_med, src, at_inf, disk_z, disk_r
         ty = rr * math.sin(th)
         if at_inf:
             dx, dy, dz = src[0], src[1], src[2]
-            px = tx - dx / dz
-            py = ty - dy / dz
-            pz = disk_z - 1.0
+            px = tx - dx / dz * back_mm
+            py = ty - dy / dz * back_mm
+            pz = disk_z - back_mm
         else:
             px, py, pz = src[0], src[1], src[2]
             dx = tx - px
@@ -262,8 +264,7 @@ def _forward_state_kernel(kinds, params, aux, n_med, src, at_inf, disk_z, disk_r
             dx /= nn
             dy /= nn
             dz /= nn
-        qx, qy, qz, ex, ey, ez, st, _ = OP.trace_path(kinds, params, aux, n_med, False,
-                                                      px, py, pz, dx, dy, dz)
+        qx, qy, qz, ex, ey, ez, st = OP.trace_table(Tf, G, px, py, pz, dx, dy, dz)
         if st == OP.ALIVE:
             out[0, k] = qx
             out[1, k] = qy
@@ -271,6 +272,22 @@ def _forward_state_kernel(kinds, params, aux, n_med, src, at_inf, disk_z, disk_r
             out[3, k] = ex
             out[4, k] = ey
             out[5, k] = ez
+
+
+def _sampling_disk(cam: Camera) -> tuple[float, float]:
+    """Plane and radius to aim forward rays at: the paraxial entrance pupil, enlarged by 25 %
+    (80 % without rotational symmetry; rays outside the real pupil are stopped by the stop),
+    else the front element."""
+    p = cam.path
+    try:
+        ep = cam.paraxial().entrance_pupil
+    except (ValueError, ZeroDivisionError):
+        ep = None
+    if ep is None or not (ep.diameter_mm > 0 and math.isfinite(ep.diameter_mm)):
+        return p.front_z_mm, p.front_sd_mm
+    # decentred stops (e.g. the Liou-Brennan iris) shift the real pupil: a wider margin
+    r = 0.5 * ep.diameter_mm * (1.25 if p.symmetric else 1.8)
+    return float(ep.position_mm + cam.system.z_first_mm), float(min(r, 4 * p.front_sd_mm))
 
 
 def light_trace_point(cam: Camera, src_kind: float, src_xyz, nside: int = 256,
@@ -282,14 +299,12 @@ def light_trace_point(cam: Camera, src_kind: float, src_xyz, nside: int = 256,
     src = np.asarray(src_xyz, dtype=np.float64)
     if at_inf:
         src = src / np.linalg.norm(src)
-    # sampling disk on the plane of the first vertex: the front element's clear aperture
-    disk_z = p.front_z_mm
-    disk_r = p.front_sd_mm
+    disk_z, disk_r = _sampling_disk(cam)
     hits = np.empty((2, nside * nside))
     wts = np.empty(nside * nside)
-    _forward_kernel(p.kinds, p.params, p.aux, p.n_med, p.image_curvature, p.image_conic,
-                    p.image_z_mm, float(p.params[p.image_index, 6]), src, at_inf, disk_z,
-                    disk_r, nside, seed, hits, wts)
+    _forward_kernel(p.fwd, p.grid, p.image_curvature, p.image_kk,
+                    p.image_z_mm, p.image_sd_mm, src, at_inf, disk_z,
+                    disk_r, disk_z - p.front_z_mm + 5.0, nside, seed, hits, wts)
     area_mm2 = math.pi * disk_r ** 2
     n = nside * nside
     if at_inf:
@@ -313,6 +328,61 @@ def rms_spot(hits: np.ndarray, wts: np.ndarray) -> tuple[float, np.ndarray, int]
     return float(math.sqrt(r2)), np.array([cx, cy]), int(ok.sum())
 
 
+def tangent_coords(cam: Camera, hits: np.ndarray, wts: np.ndarray):
+    """Hit coordinates in the tangent plane of the image surface at the hits' centroid
+    (the image surface is curved for eyes): (u, v, weights) of the valid hits."""
+    ok = np.isfinite(hits[0]) & (wts > 0)
+    x, y, w = hits[0, ok], hits[1, ok], wts[ok]
+    p = cam.path
+    c, kk = p.image_curvature, p.image_kk
+    r2 = x * x + y * y
+    z = c * r2 / (1.0 + np.sqrt(np.clip(1.0 - kk * c * c * r2, 0.0, None)))
+    if w.size == 0:
+        return x, y, w
+    cx, cy, cz = (np.average(v, weights=w) for v in (x, y, z))
+    # normal of the surface at the centroid's (x, y), and an orthonormal tangent basis
+    _, nx, ny, nz = OP.image_sag(c, kk, float(cx), float(cy))
+    n = np.array([nx, ny, nz])
+    e1 = np.array([1.0, 0.0, 0.0]) - n[0] * n
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(n, e1)
+    d = np.stack([x - cx, y - cy, z - cz])
+    return e1 @ d, e2 @ d, w
+
+
+def spot_rms_mm(cam: Camera, hits: np.ndarray, wts: np.ndarray) -> float:
+    """RMS spot radius (mm) about the centroid, in the image surface's tangent plane."""
+    u, v, w = tangent_coords(cam, hits, wts)
+    if w.size == 0:
+        return math.nan
+    return float(math.sqrt(np.average(u * u + v * v, weights=w)))
+
+
+def geometric_strehl(cam: Camera, hits: np.ndarray, wts: np.ndarray,
+                     bin_arcmin: float = 0.25) -> float | None:
+    """Geometric Strehl of light-traced hits: the flux fraction in the brightest bin of a
+    grid of ``bin_arcmin`` pixels centred on the centroid, over the fraction the Airy
+    pattern of the same pupil puts in one bin (the PSF stage's definition). Eyes only."""
+    if not cam.is_eye:
+        return None
+    try:
+        from ..optics.psf import airy_bin_fraction
+    except ImportError:  # pragma: no cover - the PSF stage is optional here
+        return None
+    u, v, w = tangent_coords(cam, hits, wts)
+    if w.size == 0:
+        return None
+    b = bin_arcmin / 60.0 * cam.mm_per_deg()
+    i = np.floor(u / b + 0.5).astype(np.int64)
+    j = np.floor(v / b + 0.5).astype(np.int64)
+    half = int(max(np.abs(i).max(), np.abs(j).max())) + 1
+    h = np.zeros((2 * half + 1, 2 * half + 1))
+    np.add.at(h, (j + half, i + half), w)
+    peak = float(h.max()) / float(w.sum())
+    ref = airy_bin_fraction(float(cam.eye.pupil_mm), float(cam.wavelength_nm), float(bin_arcmin))
+    return peak / ref
+
+
 def mm_to_arcmin(cam: Camera, r_mm: float) -> float:
     """Image-plane distance near the axis -> field angle in arcmin."""
     return r_mm / cam.mm_per_deg() * 60.0
@@ -324,8 +394,9 @@ def best_focus_z(cam: Camera, object_z_mm: float, nside: int = 64, seed: int = 3
     p = cam.path
     at_inf = not math.isfinite(object_z_mm)
     src = np.array([0.0, 0.0, 1.0]) if at_inf else np.array([0.0, 0.0, object_z_mm])
-    st = _forward_state(p.kinds, p.params, p.aux, p.n_med, src, at_inf, p.front_z_mm,
-                        p.front_sd_mm, nside, seed, True)
+    disk_z, disk_r = _sampling_disk(cam)
+    st = _forward_state(p.fwd, p.grid, src, at_inf, disk_z, disk_r, disk_z - p.front_z_mm + 5.0,
+                        nside, seed)
     ok = np.all(np.isfinite(st), axis=0) & (st[5] > 0)
     if ok.sum() < 8:
         raise UserError("no ray from the focus point gets through the optics")
@@ -417,15 +488,25 @@ def focus_eye(cam: Camera, src: str, focus_m: float, pupil_mm: float, curved_ret
 # exit-pupil bounds
 
 
+
+
 @njit(cache=True, parallel=True)
-def _bounds_kernel(arr, use_core, img_c, img_k, img_z, rear_z, half, rmax, nbins, nrad,
-                   angles, grid, out):
+def _bounds_kernel(B, G, img_c, img_k, img_z, rear_z, half, rmax, nbins, nrad, angles, grid, out,
+                   mask):
+    m = grid * grid
+    cell = 2.0 * half / grid
     for b in prange(nbins):
         x0 = 1e300
         x1 = -1e300
         y0 = 1e300
         y1 = -1e300
-        cell = 2.0 * half / grid
+        px = np.empty(m)
+        py = np.empty(m)
+        pz = np.empty(m)
+        dx = np.empty(m)
+        dy = np.empty(m)
+        dz = np.empty(m)
+        st = np.empty(m, np.uint8)
         for ir in range(nrad):
             r = rmax * (b + (ir + 0.5) / nrad) / nbins
             for ia in range(angles.shape[0]):
@@ -435,25 +516,37 @@ def _bounds_kernel(arr, use_core, img_c, img_k, img_z, rear_z, half, rmax, nbins
                 fy = r * sa
                 fz, _, _, _ = OP.image_sag(img_c, img_k, fx, fy)
                 fz += img_z
-                for gi in range(grid):
-                    for gj in range(grid):
-                        ex = -half + (gi + 0.5) * cell
-                        ey = -half + (gj + 0.5) * cell
-                        dx = ex - fx
-                        dy = ey - fy
-                        dz = rear_z - fz
-                        nn = math.sqrt(dx * dx + dy * dy + dz * dz)
-                        res = OP.backward_one(arr, use_core, fx, fy, fz, dx / nn, dy / nn,
-                                              dz / nn)
-                        if res[6] != OP.ALIVE:
-                            continue
-                        # rotate the pupil point back to the reference azimuth (+x)
-                        rx = ca * ex + sa * ey
-                        ry = -sa * ex + ca * ey
-                        x0 = min(x0, rx - cell)
-                        x1 = max(x1, rx + cell)
-                        y0 = min(y0, ry - cell)
-                        y1 = max(y1, ry + cell)
+                for q in range(m):
+                    ex = -half + (q % grid + 0.5) * cell
+                    ey = -half + (q // grid + 0.5) * cell
+                    ddx = ex - fx
+                    ddy = ey - fy
+                    ddz = rear_z - fz
+                    nn = math.sqrt(ddx * ddx + ddy * ddy + ddz * ddz)
+                    px[q] = fx
+                    py[q] = fy
+                    pz[q] = fz
+                    dx[q] = ddx / nn
+                    dy[q] = ddy / nn
+                    dz[q] = ddz / nn
+                    st[q] = 0
+                OP.trace_table_batch(B, G, px, py, pz, dx, dy, dz, st)
+                for q in range(m):
+                    if st[q] != OP.ALIVE:
+                        continue
+                    ex = -half + (q % grid + 0.5) * cell
+                    ey = -half + (q // grid + 0.5) * cell
+                    # rotate the pupil point back to the reference azimuth (+x)
+                    rx = ca * ex + sa * ey
+                    ry = -sa * ex + ca * ey
+                    mi = int((rx + half) / cell)
+                    mj = int((ry + half) / cell)
+                    if 0 <= mi < grid and 0 <= mj < grid:
+                        mask[b, mj, mi] = 1
+                    x0 = min(x0, rx - cell)
+                    x1 = max(x1, rx + cell)
+                    y0 = min(y0, ry - cell)
+                    y1 = max(y1, ry + cell)
         out[b, 0] = x0
         out[b, 1] = x1
         out[b, 2] = y0
@@ -461,106 +554,76 @@ def _bounds_kernel(arr, use_core, img_c, img_k, img_z, rear_z, half, rmax, nbins
 
 
 def exit_pupil_bounds(cam: Camera, rmax_mm: float, nbins: int = 64, grid: int = 64,
-                      nrad: int = 3) -> np.ndarray:
+                      nrad: int = 3, return_mask: bool = False):
     """(nbins, 4) bounds (x0, x1, y0, y1) on the rear-element plane, for film points on +x
-    at radii in each bin (all azimuths folded in when the system is not symmetric)."""
+    at radii in each bin (all azimuths folded in when the system is not symmetric); with
+    ``return_mask`` also the :class:`PupilMask` of passing cells."""
     p = cam.path
-    arr = p.backward_arrays
-    use_core = bool(arr[5])
-    arr = arr[:5]
     half = 1.5 * p.rear_sd_mm
     if cam.is_eye:
         half = min(half, 8.0)
     angles = (np.array([0.0]) if p.symmetric
               else np.linspace(0, 2 * np.pi, 12, endpoint=False))
+    rmax_mm = max(rmax_mm, 1e-6)
+    # pass 1: a coarse grid over 1.5 x the rear element finds where rays get out at all
     out = np.zeros((nbins, 4))
-    _bounds_kernel(arr, use_core, p.image_curvature, p.image_conic, p.image_z_mm,
-                   p.rear_z_mm, half, max(rmax_mm, 1e-6), nbins, nrad, angles, grid, out)
+    g1 = 32
+    mask = np.zeros((nbins, g1, g1), np.uint8)
+    _bounds_kernel(p.back, p.grid, p.image_curvature, p.image_kk, p.image_z_mm,
+                   p.rear_z_mm, half, rmax_mm, nbins, nrad, angles, g1, out, mask)
+    ok = out[:, 0] <= out[:, 1]
+    if ok.any():
+        ext = float(np.max(np.abs(out[ok])))
+        half = min(half, ext + 2.0 * half / g1)
+    # pass 2: the requested grid over that region only (fine cells: a tight mask)
+    out = np.zeros((nbins, 4))
+    mask = np.zeros((nbins, grid, grid), np.uint8)
+    _bounds_kernel(p.back, p.grid, p.image_curvature, p.image_kk, p.image_z_mm,
+                   p.rear_z_mm, half, rmax_mm, nbins, nrad, angles, grid, out, mask)
     empty = out[:, 0] > out[:, 1]
     out[empty] = 0.0
+    if return_mask:
+        return out, PupilMask.from_mask(mask, half)
     return out
+
+
+@dataclass
+class PupilMask:
+    """Per film-radius bin, the cells of a grid on the rear-element plane through which rays
+    from that bin get out (dilated by one cell so the partly covered edge cells are kept):
+    camera rays are sampled uniformly over these cells only, which removes most of the
+    zero-weight samples a bounding box wastes on its corners."""
+
+    cells: np.ndarray      # flat cell indices (row-major, row = y) of all bins, concatenated
+    offsets: np.ndarray    # (nbins + 1,) start of each bin's cells
+    half_mm: float
+    grid: int
+
+    @property
+    def cell_mm(self) -> float:
+        return 2.0 * self.half_mm / self.grid
+
+    @classmethod
+    def from_mask(cls, mask: np.ndarray, half: float) -> PupilMask:
+        nb, g, _ = mask.shape
+        m = mask.astype(bool)
+        d = m.copy()
+        d[:, 1:, :] |= m[:, :-1, :]
+        d[:, :-1, :] |= m[:, 1:, :]
+        e = d.copy()
+        e[:, :, 1:] |= d[:, :, :-1]
+        e[:, :, :-1] |= d[:, :, 1:]
+        cells, offs = [], [0]
+        for b in range(nb):
+            idx = np.flatnonzero(e[b].ravel())
+            cells.append(idx)
+            offs.append(offs[-1] + idx.size)
+        return cls(np.ascontiguousarray(np.concatenate(cells).astype(np.int64)),
+                   np.array(offs, dtype=np.int64), float(half), int(g))
 
 
 # ======================================================================================
 # the render kernel
-
-
-@njit(cache=True, parallel=True)
-def _render_kernel(centers, halfs, first, nsamp, seed, pass_id, arr, use_core, img_c, img_k,
-                   img_z, rear_z, bounds, rmax, symmetric_rot, n2, S, out_sum, out_sum2,
-                   out_n, out_vig, out_hit):
-    npx = centers.shape[0]
-    nb = bounds.shape[0]
-    g = 1
-    while g * g < nsamp:
-        g += 1
-    gg = g * g
-    for p in prange(npx):
-        cx = centers[p, 0]
-        cy = centers[p, 1]
-        hx = halfs[p, 0]
-        hy = halfs[p, 1]
-        s1 = 0.0
-        s2 = 0.0
-        vig = 0
-        hitc = 0
-        for k in range(nsamp):
-            kk = key(seed, first + p, pass_id * 1000003 + k)
-            cell = k % gg
-            a = ((cell % g) + uniform(kk, 0)) / g
-            b = ((cell // g) + uniform(kk, 1)) / g
-            fx = cx + (2.0 * a - 1.0) * hx
-            fy = cy + (2.0 * b - 1.0) * hy
-            fz, nx, ny, nz = OP.image_sag(img_c, img_k, fx, fy)
-            fz += img_z
-            r = math.sqrt(fx * fx + fy * fy)
-            ib = int(r / rmax * nb)
-            if ib >= nb:
-                vig += 1
-                continue
-            x0 = bounds[ib, 0]
-            x1 = bounds[ib, 1]
-            y0 = bounds[ib, 2]
-            y1 = bounds[ib, 3]
-            area = (x1 - x0) * (y1 - y0)
-            if area <= 0.0:
-                vig += 1
-                continue
-            # pupil stratum paired with the pixel stratum by a fixed odd permutation
-            pc = (cell * 7919 + 17) % gg
-            ua = ((pc % g) + uniform(kk, 2)) / g
-            ub = ((pc // g) + uniform(kk, 3)) / g
-            ex = x0 + ua * (x1 - x0)
-            ey = y0 + ub * (y1 - y0)
-            if symmetric_rot and r > 0.0:
-                ca = fx / r
-                sa = fy / r
-                ex, ey = ca * ex - sa * ey, sa * ex + ca * ey
-            dx = ex - fx
-            dy = ey - fy
-            dz = rear_z - fz
-            d2 = dx * dx + dy * dy + dz * dz
-            nn = math.sqrt(d2)
-            dx /= nn
-            dy /= nn
-            dz /= nn
-            res = OP.backward_one(arr, use_core, fx, fy, fz, dx, dy, dz)
-            if res[6] != OP.ALIVE:
-                vig += 1
-                continue
-            cos_f = abs(dx * nx + dy * ny + dz * nz)
-            w = cos_f * abs(dz) * area / d2
-            L, h = shade_ray(S, res[0], res[1], res[2], res[3], res[4], res[5])
-            if h != 0:
-                hitc += 1
-            v = L * w * n2
-            s1 += v
-            s2 += v * v
-        out_sum[p] += s1
-        out_sum2[p] += s2
-        out_n[p] += nsamp
-        out_vig[p] += vig
-        out_hit[p] += hitc
 
 
 @dataclass
@@ -627,20 +690,35 @@ def _retina_from_tan(cam: Camera, tx: np.ndarray, ty: np.ndarray) -> np.ndarray:
     """Retinal point (projected x, y) on the line from the rear nodal point with slopes."""
     p = cam.path
     nz = cam.rear_nodal_z_mm
-    c, k = p.image_curvature, p.image_conic
+    c, kk = p.image_curvature, p.image_kk
     tx = np.asarray(tx, dtype=np.float64)
     ty = np.asarray(ty, dtype=np.float64)
     d = np.stack([tx, ty, np.ones_like(tx)])
     d /= np.linalg.norm(d, axis=0)
     oz = nz - p.image_z_mm
-    out = np.empty((tx.size, 2))
-    for m in range(tx.size):
-        t = OP._conic_hit(c, k, 0.0, 0.0, oz, d[0, m], d[1, m], d[2, m])
-        if t < 0:
-            t = -oz / d[2, m]
-        out[m, 0] = t * d[0, m]
-        out[m, 1] = t * d[1, m]
+    t = _conic_hit_np(c, kk, oz, d)
+    out = np.column_stack([t * d[0], t * d[1]])
     return out
+
+
+def _conic_hit_np(c: float, kk: float, oz: float, d: np.ndarray) -> np.ndarray:
+    """Vectorised :func:`optics_path.conic_hit` for rays from (0, 0, oz) (local frame)."""
+    if c == 0.0:
+        return -oz / d[2]
+    a = c * (d[0] ** 2 + d[1] ** 2 + kk * d[2] ** 2)
+    b = c * kk * oz * d[2] - d[2]
+    cc = c * kk * oz * oz - 2.0 * oz
+    disc = np.maximum(b * b - a * cc, 0.0)
+    sq = np.sqrt(disc)
+    q = np.where(b >= 0, -(b + sq), -(b - sq))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t1 = np.where(q != 0, cc / q, -1.0)
+        t2 = np.where(a != 0, q / a, -1.0)
+    ok1 = (t1 >= 0) & (1.0 - c * kk * (oz + t1 * d[2]) >= -1e-9)
+    ok2 = (t2 >= 0) & (1.0 - c * kk * (oz + t2 * d[2]) >= -1e-9)
+    t = np.where(ok1, t1, np.inf)
+    t = np.where(ok2 & (t2 < t), t2, t)
+    return np.where(np.isfinite(t), t, -oz / d[2])
 
 
 def mosaic_map(cam: Camera, fm: FilmMap, seed: int = 0, jitter: float = 0.12):
@@ -677,18 +755,16 @@ def render(cam: Camera, scene: Scene, *, width: int = 256, height: int = 256,
     t0 = time.perf_counter()
     fm = film_map(cam, width, height, fov_deg)
     if mosaic == "cones":
-        mos, centers, halfs = mosaic_map(cam, fm, seed=seed)
+        _, centers, halfs = mosaic_map(cam, fm, seed=seed)
     else:
-        mos, centers, halfs = None, fm.centers, fm.halfs
+        centers, halfs = fm.centers, fm.halfs
     rmax = float(np.hypot(np.abs(centers[:, 0]) + halfs[:, 0],
                           np.abs(centers[:, 1]) + halfs[:, 1]).max()) * 1.001
-    bounds = exit_pupil_bounds(cam, rmax, nbins=bounds_bins, grid=bounds_grid)
+    bounds, pmask = exit_pupil_bounds(cam, rmax, nbins=bounds_bins, grid=bounds_grid,
+                                      return_mask=True)
     cam.bounds, cam.bounds_rmax_mm = bounds, rmax
     t_bounds = time.perf_counter() - t0
     p = cam.path
-    arr = p.backward_arrays
-    use_core = bool(arr[5])
-    arr5 = arr[:5]
     S = scene.packed()
     n = centers.shape[0]
     s_sum = np.zeros(n)
@@ -702,9 +778,11 @@ def render(cam: Camera, scene: Scene, *, width: int = 256, height: int = 256,
     geometry = scene.n_primitives > 0 or scene.light_field is not None or (
         scene.env_luminance > 0)
     if geometry:
-        _render_kernel(np.ascontiguousarray(centers), np.ascontiguousarray(halfs), 0, spp,
-                       seed, 0, arr5, use_core, p.image_curvature, p.image_conic, p.image_z_mm,
-                       p.rear_z_mm, bounds, rmax, sym, n2, S, s_sum, s_sum2, s_n, s_vig, s_hit)
+        _render_kernel(np.ascontiguousarray(centers), np.ascontiguousarray(halfs),
+                       np.arange(n, dtype=np.int64), spp, seed, 0, p.back, p.grid,
+                       p.image_curvature, p.image_kk, p.image_z_mm, p.rear_z_mm, pmask.cells,
+                       pmask.offsets, pmask.half_mm, pmask.cell_mm, rmax, sym, n2, S, s_sum,
+                       s_sum2, s_n, s_vig, s_hit)
     passes = 1
     extra_px = 0
     if geometry and adaptive > 0 and spp >= 2:
@@ -723,10 +801,10 @@ def render(cam: Camera, scene: Scene, *, width: int = 256, height: int = 256,
                 an = np.zeros(sel.size, np.int64)
                 av = np.zeros(sel.size, np.int64)
                 ah = np.zeros(sel.size, np.int64)
-                _render_kernel_indexed(sub_c, sub_h, sel.astype(np.int64), spp, seed, 1, arr5,
-                                       use_core, p.image_curvature, p.image_conic,
-                                       p.image_z_mm, p.rear_z_mm, bounds, rmax, sym, n2, S,
-                                       a1, a2, an, av, ah)
+                _render_kernel(sub_c, sub_h, sel.astype(np.int64), spp, seed, 1, p.back,
+                               p.grid, p.image_curvature, p.image_kk, p.image_z_mm,
+                               p.rear_z_mm, pmask.cells, pmask.offsets, pmask.half_mm,
+                               pmask.cell_mm, rmax, sym, n2, S, a1, a2, an, av, ah)
                 s_sum[sel] += a1
                 s_sum2[sel] += a2
                 s_n[sel] += an
@@ -742,6 +820,7 @@ def render(cam: Camera, scene: Scene, *, width: int = 256, height: int = 256,
     # point emitters: light tracing, splatted
     point_stats = []
     splat = np.zeros(n) if mosaic == "grid" else None
+    recep_splat = np.zeros(n)
     t2 = time.perf_counter()
     spot = None
     for em in scene.points:
@@ -749,20 +828,25 @@ def render(cam: Camera, scene: Scene, *, width: int = 256, height: int = 256,
         hits, wts, flux_unit = light_trace_point(cam, em[0], em[1:4], nside=nside,
                                                  seed=seed + 101)
         rays += nside * nside
-        r_mm, cen, nh = rms_spot(hits, wts)
+        _, cen, nh = rms_spot(hits, wts)
+        r_mm = spot_rms_mm(cam, hits, wts)
         point_stats.append({"rms_spot_mm": r_mm, "centroid_mm": cen.tolist(), "hits": nh,
-                            "rms_spot_arcmin": mm_to_arcmin(cam, r_mm) if nh else None})
+                            "rms_spot_arcmin": mm_to_arcmin(cam, r_mm) if nh else None,
+                            "geometric_strehl_0.25arcmin": geometric_strehl(cam, hits, wts)})
         if spot is None:
             spot = (r_mm, hits, wts)
-        if splat is not None and nh:
+        if nh:
             flux = wts * flux_unit * float(em[4])
-            _splat(cam, fm, hits, flux, splat)
+            if splat is not None:
+                _splat(cam, fm, hits, flux, splat)
+            else:
+                _splat_receptors(centers, halfs, hits, flux, recep_splat)
     t_points = time.perf_counter() - t2
     out = {}
     if mosaic == "cones":
         from .mosaic import resample_to_image
 
-        vals = mean
+        vals = mean + recep_splat
         half_w = float(np.abs(fm.centers[:, 0]).max() + fm.halfs[:, 0].max())
         half_h = float(np.abs(fm.centers[:, 1]).max() + fm.halfs[:, 1].max())
         img = resample_to_image(centers, vals, width, height, half_w, half_h)
@@ -792,7 +876,7 @@ def render(cam: Camera, scene: Scene, *, width: int = 256, height: int = 256,
         "relative_stderr": float(np.sum(se) / max(np.sum(np.abs(mean)), 1e-300)),
         "accel": scene.accel, "primitives": scene.n_primitives,
         "film": fm.scale, "map": fm.kind, "mosaic": mosaic,
-        "optics": "core-kernel (GRIN)" if use_core else "render kernel",
+        "optics": "render kernel (reversed system)",
         "pupil_bounds_bins": int(bounds.shape[0]),
         "pupil_bounds_empty_bins": int(np.sum(bounds[:, 1] <= bounds[:, 0])),
         "points": point_stats,
@@ -800,84 +884,159 @@ def render(cam: Camera, scene: Scene, *, width: int = 256, height: int = 256,
     if scene.is_single_point_emitter and point_stats:
         out["rms_spot_arcmin"] = point_stats[0]["rms_spot_arcmin"]
         out["rms_spot_mm"] = point_stats[0]["rms_spot_mm"]
+        out["geometric_strehl"] = point_stats[0]["geometric_strehl_0.25arcmin"]
     return out
 
 
 @njit(cache=True, parallel=True)
-def _render_kernel_indexed(centers, halfs, ids, nsamp, seed, pass_id, arr, use_core, img_c,
-                           img_k, img_z, rear_z, bounds, rmax, symmetric_rot, n2, S, out_sum,
-                           out_sum2, out_n, out_vig, out_hit):
-    """Like :func:`_render_kernel` for a subset of pixels with global ids ``ids``."""
-    nb = bounds.shape[0]
+def _render_kernel(centers, halfs, ids, nsamp, seed, pass_id, B, G, img_c, img_k, img_z, rear_z,
+                   cells, offs, half, cellmm, rmax, symmetric_rot, n2, S, out_sum, out_sum2,
+                   out_n, out_vig, out_hit):
+    """Trace ``nsamp`` camera rays for each pixel / receptor box (global ids ``ids``),
+    accumulating irradiance sums, squared sums, counts, vignetted and scene-hit counts.
+
+    Pixels are processed in chunks; each chunk's rays are generated into struct-of-arrays
+    buffers, traced through the optics surface by surface, then shaded."""
+    npx = centers.shape[0]
+    nb = offs.shape[0] - 1
+    gridn = int(round(2.0 * half / cellmm))
+    # strata: the largest square grid not above nsamp; extra samples are unstratified
     g = 1
-    while g * g < nsamp:
+    while (g + 1) * (g + 1) <= nsamp:
         g += 1
     gg = g * g
-    for p in prange(centers.shape[0]):
-        cx = centers[p, 0]
-        cy = centers[p, 1]
-        hx = halfs[p, 0]
-        hy = halfs[p, 1]
-        s1 = 0.0
-        s2 = 0.0
-        vig = 0
-        hitc = 0
-        for k in range(nsamp):
-            kk = key(seed, ids[p], pass_id * 1000003 + k)
-            cell = k % gg
-            a = ((cell % g) + uniform(kk, 0)) / g
-            b = ((cell // g) + uniform(kk, 1)) / g
-            fx = cx + (2.0 * a - 1.0) * hx
-            fy = cy + (2.0 * b - 1.0) * hy
-            fz, nx, ny, nz = OP.image_sag(img_c, img_k, fx, fy)
-            fz += img_z
-            r = math.sqrt(fx * fx + fy * fy)
-            ib = int(r / rmax * nb)
-            if ib >= nb:
-                vig += 1
-                continue
-            x0 = bounds[ib, 0]
-            x1 = bounds[ib, 1]
-            y0 = bounds[ib, 2]
-            y1 = bounds[ib, 3]
-            area = (x1 - x0) * (y1 - y0)
-            if area <= 0.0:
-                vig += 1
-                continue
-            pc = (cell * 7919 + 17) % gg
-            ua = ((pc % g) + uniform(kk, 2)) / g
-            ub = ((pc // g) + uniform(kk, 3)) / g
-            ex = x0 + ua * (x1 - x0)
-            ey = y0 + ub * (y1 - y0)
-            if symmetric_rot and r > 0.0:
-                ca = fx / r
-                sa = fy / r
-                ex, ey = ca * ex - sa * ey, sa * ex + ca * ey
-            dx = ex - fx
-            dy = ey - fy
-            dz = rear_z - fz
-            d2 = dx * dx + dy * dy + dz * dz
-            nn = math.sqrt(d2)
-            dx /= nn
-            dy /= nn
-            dz /= nn
-            res = OP.backward_one(arr, use_core, fx, fy, fz, dx, dy, dz)
-            if res[6] != OP.ALIVE:
-                vig += 1
-                continue
-            cos_f = abs(dx * nx + dy * ny + dz * nz)
-            w = cos_f * abs(dz) * area / d2
-            L, h = shade_ray(S, res[0], res[1], res[2], res[3], res[4], res[5])
-            if h != 0:
-                hitc += 1
-            v = L * w * n2
-            s1 += v
-            s2 += v * v
-        out_sum[p] += s1
-        out_sum2[p] += s2
-        out_n[p] += nsamp
-        out_vig[p] += vig
-        out_hit[p] += hitc
+    chunk = max(1, 2048 // nsamp)
+    nch = (npx + chunk - 1) // chunk
+    for ch in prange(nch):
+        p0 = ch * chunk
+        p1 = min(npx, p0 + chunk)
+        m = (p1 - p0) * nsamp
+        px = np.empty(m)
+        py = np.empty(m)
+        pz = np.empty(m)
+        dx = np.empty(m)
+        dy = np.empty(m)
+        dz = np.empty(m)
+        w = np.zeros(m)
+        st = np.empty(m, np.uint8)
+        perm = np.empty(gg, np.int64)
+        j = 0
+        for p in range(p0, p1):
+            cx = centers[p, 0]
+            cy = centers[p, 1]
+            hx = halfs[p, 0]
+            hy = halfs[p, 1]
+            # pixel strata and pupil strata are paired by a random permutation per pixel and
+            # pass (a fixed pairing would sample only gg of the gg^2 stratum pairs: biased)
+            kp = key(seed, ids[p], pass_id * 1000003 + 999983)
+            for q in range(gg):
+                perm[q] = q
+            for q in range(gg - 1, 0, -1):
+                r_ = int(uniform(kp, q) * (q + 1))
+                if r_ > q:
+                    r_ = q
+                tmp = perm[q]
+                perm[q] = perm[r_]
+                perm[r_] = tmp
+            for k in range(nsamp):
+                kk = key(seed, ids[p], pass_id * 1000003 + k)
+                if k < gg:
+                    cell = k
+                    a = ((cell % g) + uniform(kk, 0)) / g
+                    b = ((cell // g) + uniform(kk, 1)) / g
+                else:
+                    cell = -1
+                    a = uniform(kk, 0)
+                    b = uniform(kk, 1)
+                fx = cx + (2.0 * a - 1.0) * hx
+                fy = cy + (2.0 * b - 1.0) * hy
+                fz, nx, ny, nz = OP.image_sag(img_c, img_k, fx, fy)
+                fz += img_z
+                px[j] = fx
+                py[j] = fy
+                pz[j] = fz
+                dx[j] = 0.0
+                dy[j] = 0.0
+                dz[j] = -1.0
+                st[j] = OP.VIGNETTED
+                r = math.sqrt(fx * fx + fy * fy)
+                ib = int(r / rmax * nb)
+                if ib < nb:
+                    c0 = offs[ib]
+                    ncell = offs[ib + 1] - c0
+                    area = ncell * cellmm * cellmm
+                    if ncell > 0:
+                        # the pupil sample: stratified over this bin's passing cells (1-D over
+                        # the raster-ordered list), paired with the pixel stratum by ``perm``
+                        if cell >= 0:
+                            u = (perm[cell] + uniform(kk, 2)) / gg
+                        else:
+                            u = uniform(kk, 2)
+                        ci = int(u * ncell)
+                        if ci >= ncell:
+                            ci = ncell - 1
+                        q = cells[c0 + ci]
+                        ex = -half + ((q % gridn) + uniform(kk, 3)) * cellmm
+                        ey = -half + ((q // gridn) + uniform(kk, 4)) * cellmm
+                        if symmetric_rot and r > 0.0:
+                            ca = fx / r
+                            sa = fy / r
+                            ex, ey = ca * ex - sa * ey, sa * ex + ca * ey
+                        ddx = ex - fx
+                        ddy = ey - fy
+                        ddz = rear_z - fz
+                        d2 = ddx * ddx + ddy * ddy + ddz * ddz
+                        nn = math.sqrt(d2)
+                        ddx /= nn
+                        ddy /= nn
+                        ddz /= nn
+                        dx[j] = ddx
+                        dy[j] = ddy
+                        dz[j] = ddz
+                        cos_f = abs(ddx * nx + ddy * ny + ddz * nz)
+                        w[j] = cos_f * abs(ddz) * area / d2 * n2
+                        st[j] = OP.ALIVE
+                j += 1
+        OP.trace_table_batch(B, G, px, py, pz, dx, dy, dz, st)
+        j = 0
+        for p in range(p0, p1):
+            s1 = 0.0
+            s2 = 0.0
+            vig = 0
+            hitc = 0
+            for _k in range(nsamp):
+                if st[j] != OP.ALIVE:
+                    vig += 1
+                else:
+                    L, h = shade_ray(S, px[j], py[j], pz[j], dx[j], dy[j], dz[j])
+                    if h != 0:
+                        hitc += 1
+                    v = L * w[j]
+                    s1 += v
+                    s2 += v * v
+                j += 1
+            out_sum[p] += s1
+            out_sum2[p] += s2
+            out_n[p] += nsamp
+            out_vig[p] += vig
+            out_hit[p] += hitc
+
+
+def _splat_receptors(centers: np.ndarray, halfs: np.ndarray, hits: np.ndarray,
+                     flux_lm: np.ndarray, out: np.ndarray) -> None:
+    """Add light-traced flux to the receptor whose aperture box contains each hit (lux)."""
+    from scipy.spatial import cKDTree
+
+    ok = np.isfinite(hits[0]) & (flux_lm > 0)
+    if not ok.any():
+        return
+    q = np.column_stack([hits[0, ok], hits[1, ok]])
+    _, idx = cKDTree(centers).query(q)
+    inside = (np.abs(q[:, 0] - centers[idx, 0]) <= halfs[idx, 0]) & (
+        np.abs(q[:, 1] - centers[idx, 1]) <= halfs[idx, 1])
+    idx = idx[inside]
+    area_m2 = 4.0 * halfs[idx, 0] * halfs[idx, 1] * 1e-6
+    np.add.at(out, idx, flux_lm[ok][inside] / area_m2)
 
 
 def _splat(cam: Camera, fm: FilmMap, hits: np.ndarray, flux_lm: np.ndarray,
@@ -891,9 +1050,9 @@ def _splat(cam: Camera, fm: FilmMap, hits: np.ndarray, flux_lm: np.ndarray,
         i = np.floor(y / pitch + fm.height / 2).astype(np.int64)
     else:
         p = cam.path
-        c, k = p.image_curvature, p.image_conic
+        c, kk = p.image_curvature, p.image_kk
         r2 = x * x + y * y
-        arg = np.clip(1 - (1 + k) * c * c * r2, 0, None)
+        arg = np.clip(1 - kk * c * c * r2, 0, None)
         z = p.image_z_mm + c * r2 / (1 + np.sqrt(arg))
         dz = z - cam.rear_nodal_z_mm
         dth = math.radians(fm.scale["deg_per_px"])

@@ -102,6 +102,8 @@ class Scene:
     textures: TextureTable = field(default_factory=TextureTable)
     light_field: object | None = None     # a lightfield.LightField
     source: str = "<dict>"
+    #: None = automatic (BVH above BVH_THRESHOLD primitives), or "bvh" / "linear"
+    force_accel: str | None = None
     _packed: tuple | None = None
 
     @property
@@ -111,6 +113,8 @@ class Scene:
 
     @property
     def uses_bvh(self) -> bool:
+        if self.force_accel is not None:
+            return self.force_accel == "bvh" and self.n_primitives > 0
         return self.n_primitives > BVH_THRESHOLD
 
     @property
@@ -219,19 +223,24 @@ def parse_scene(data: dict, base_dir: Path | None = None) -> Scene:
     for k, pl in enumerate(_list(data, "plane")):
         what = f"plane {k + 1}"
         dist = _num(pl, "distance_m", what, positive=True)
-        size = _vec(pl, "size_m", 2, what, default=[1.0, 1.0])
+        spec = str(pl.get("texture", "white"))
+        chart = _vision_chart(spec, dist, base_dir)
+        default_size = [1.0, 1.0] if chart is None else chart[1]
+        size = _vec(pl, "size_m", 2, what, default=default_size)
         if np.any(size <= 0):
             raise UserError(f"{what}: size_m must be positive")
         off = _vec(pl, "offset_m", 2, what, default=[0.0, 0.0])
         rot = _rotation(_vec(pl, "rotate_deg", 3, what, default=[0, 0, 0]))
-        lum = _num(pl, "luminance", what, default=100.0)
+        lum = _num(pl, "luminance", what, default=100.0 if chart is None else chart[2])
         c = _view_to_optics([off[0], off[1], dist]) * 1000.0
         u = _view_to_optics(rot @ np.array([1.0, 0, 0]))
         v = _view_to_optics(rot @ np.array([0, 1.0, 0]))
         planes.append(np.concatenate([c, u, v, [size[0] * 500.0, size[1] * 500.0, lum]]))
-        spec = str(pl.get("texture", "white"))
-        ptex.append(tex.add_spec(spec, base_dir, checks=int(pl.get("checks", 8)),
-                                 dark=_num(pl, "dark", what, default=0.0)))
+        if chart is not None:
+            ptex.append(tex.add_image(chart[0], f"chart {spec}"))
+        else:
+            ptex.append(tex.add_spec(spec, base_dir, checks=int(pl.get("checks", 8)),
+                                     dark=_num(pl, "dark", what, default=0.0)))
     if planes:
         sc.planes = np.array(planes)
         sc.plane_tex = np.array(ptex, dtype=np.int64)
@@ -300,6 +309,32 @@ def parse_scene(data: dict, base_dir: Path | None = None) -> Scene:
             lp = base_dir / lp
         sc.light_field = load_light_field(lp)
     return sc
+
+
+def _vision_chart(spec: str, distance_m: float, base_dir: Path | None):
+    """An acuity chart of the vision stage (``charts/NAME.toml``, e.g. ``snellen``) rendered
+    for viewing at ``distance_m``: (relative luminance image, size_m, white luminance), or
+    None if ``spec`` is not such a chart (procedural textures and image files win)."""
+    from .textures import IMAGE_SUFFIXES, PROCEDURAL
+
+    if spec.lower() in PROCEDURAL or Path(spec).suffix.lower() in IMAGE_SUFFIXES:
+        return None
+    if base_dir is not None and (base_dir / spec).is_file():
+        return None
+    try:
+        from ..vision.charts import ChartSpec, charts_dir, render_chart
+    except ImportError:  # the vision stage is optional here
+        return None
+    if not (charts_dir() / f"{spec}.toml").is_file():
+        return None
+    cs = ChartSpec.load(spec)
+    rc = render_chart(cs, distance_m=distance_m, arcmin_per_px=0.25)
+    lum = rc.image.luminance()
+    white = float(cs.luminance_cd_m2)
+    w_deg, h_deg = rc.image.field_deg()
+    size = [2 * distance_m * math.tan(math.radians(w_deg) / 2),
+            2 * distance_m * math.tan(math.radians(h_deg) / 2)]
+    return lum / white, size, white
 
 
 def _list(data: dict, key: str) -> list:

@@ -32,17 +32,12 @@ def _group_meridians(device, edges: EdgeData, n_meridians: int | None):
         n_meridians = int(max(8, np.max(per)))
     k = np.round(psi / (2 * np.pi) * n_meridians).astype(int) % n_meridians
     K = device.n_edges
-    tan_r = np.full((n_meridians, K), np.nan)  # tan of the camera ray angle (rho / depth)
     cnt = np.zeros((n_meridians, K))
     np.add.at(cnt, (k, edges.ring), 1.0)
     acc = np.zeros((n_meridians, K))
     np.add.at(acc, (k, edges.ring), np.hypot(dx, dy))
     with np.errstate(invalid="ignore", divide="ignore"):
         tan_r = np.where(cnt > 0, acc / cnt, np.nan)
-    pacc = np.zeros(n_meridians)
-    pc = np.zeros(n_meridians)
-    np.add.at(pacc, k, np.exp(1j * psi).real)
-    np.add.at(pc, k, 1.0)
     psi_m = np.arange(n_meridians) * 2 * np.pi / n_meridians
     return psi_m, tan_r
 
@@ -70,7 +65,7 @@ def arcstep_profiles(device, edges: EdgeData, n_meridians: int | None = None,
         dn = np.sqrt(1 + trh * trh)
         d_r, d_z = trh / dn, 1.0 / dn
 
-        def h(z):
+        def h(z, trh=trh, i=i, d_r=d_r, d_z=d_z, zp=zp, rp=rp, alpha=alpha):
             pr = trh * (z - zc)
             vr, vz = a[i] - pr, zr[i] - z
             L = np.hypot(vr, vz)

@@ -41,6 +41,7 @@ from __future__ import annotations
 import math
 import tomllib
 from dataclasses import dataclass, field, replace
+from functools import lru_cache
 from importlib import resources
 from pathlib import Path
 
@@ -392,20 +393,26 @@ def load_device(name_or_path: str | Path | Device | None = None) -> Device:
         return name_or_path
     if name_or_path is None:
         name_or_path = "default"
-    text = None
     origin = str(name_or_path)
     p = Path(name_or_path)
     if p.suffix == ".toml" or p.exists():
         if not p.is_file():
             raise UserError(f"device file not found: {p}")
-        text = p.read_text(encoding="utf-8")
-    else:
-        res = resources.files("vrr_clinic.topography") / "data" / "devices" / f"{name_or_path}.toml"
-        if not res.is_file():
-            raise UserError(
-                f"unknown device {name_or_path!r}; bundled: {', '.join(device_names())} (or a .toml path)"
-            )
-        text = res.read_text(encoding="utf-8")
+        return _parse_text(p.read_text(encoding="utf-8"), origin)
+    return _load_bundled(str(name_or_path))
+
+
+@lru_cache(maxsize=16)
+def _load_bundled(name: str) -> Device:
+    res = resources.files("vrr_clinic.topography") / "data" / "devices" / f"{name}.toml"
+    if not res.is_file():
+        raise UserError(
+            f"unknown device {name!r}; bundled: {', '.join(device_names())} (or a .toml path)"
+        )
+    return _parse_text(res.read_text(encoding="utf-8"), name)
+
+
+def _parse_text(text: str, origin: str) -> Device:
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:

@@ -6,8 +6,10 @@ Rabinowitz & Rasheed 1999), all on the axial power map (337.5 / R_ax):
 * central K: mean axial power over the rings of diameter 2, 3 and 4 mm (all semi-meridians);
 * I-S: mean of 5 inferior points (210, 240, 270, 300, 330 deg) minus 5 superior points
   (30 ... 150 deg), 3 mm from the apex;
-* SRAX: 180 deg minus the angle between the steepest superior and the steepest inferior
-  semi-meridian on the 3 mm zone ring (r = 1.5 mm): 0 for a straight bowtie, 0-180 deg;
+* SRAX: 180 deg minus the angle between the two lobes of the bowtie on the 3 mm zone ring
+  (r = 1.5 mm): the steepest semi-meridian and the steepest one at least 90 deg away from it
+  (Rabinowitz's "above and below the horizontal", robust when the bowtie is near
+  horizontal): 0 for a straight bowtie, 0-90 deg; 0 when the ring's power varies by < 0.05 D;
 * KISA% = K x (I-S) x AST x SRAX x 100/300 with K = central K and AST = Sim-K cylinder;
 * classification: "keratoconus" if KISA% >= 100 or I-S > 1.8 D or (central K > 48.7 D and
   I-S > 1.4 D); "suspect" if any of central K > 47.2 D, I-S > 1.4 D, SRAX > 21 deg,
@@ -46,6 +48,9 @@ def fit_conic(surface=None, *, x=None, y=None, z=None, zone_mm: float = 8.0,
         y = (R_ * np.sin(T_)).ravel()
         z = surface.sag(x, y).ravel()
         w = np.sqrt(R_.ravel() / rmax)  # sqrt of the area weight
+        from .reconstruct import inside_zone
+
+        z = np.where(inside_zone(surface, x, y), z, np.nan)  # measured zone only
     else:
         x, y, z = (np.asarray(a, float).ravel() for a in (x, y, z))
         sel = np.hypot(x, y) <= zone_mm / 2
@@ -65,8 +70,11 @@ def fit_conic(surface=None, *, x=None, y=None, z=None, zone_mm: float = 8.0,
     def model(p):
         R, Q, z0, tx, ty = p
         c = 1 / R
-        arg = np.maximum(1 - (1 + Q) * c * c * r2, 1e-12)
-        return c * r2 / (1 + np.sqrt(arg)) + z0 + tx * x + ty * y
+        arg = 1 - (1 + Q) * c * c * r2
+        # past the conic's edge (arg < 0) continue smoothly and steeply (keeps LM away)
+        root = np.where(arg > 0, np.sqrt(np.abs(arg)), -np.sqrt(np.abs(arg)))
+        return c * r2 / (1 + np.maximum(root, -0.5)) + 10.0 * np.minimum(arg, 0) ** 2 \
+            + z0 + tx * x + ty * y
 
     def res(p):
         return w * (model(p) - z)
@@ -76,7 +84,7 @@ def fit_conic(surface=None, *, x=None, y=None, z=None, zone_mm: float = 8.0,
     # solution and a coarse grid over Q (other parameters fitted for each)
     starts = [np.array([R0, Q0, 0.0, 0.0, 0.0])]
     for qg in np.arange(-1.5, 1.51, 0.5):
-        o = least_squares(lambda p: res([p[0], qg, p[1], p[2], p[3]]), [R0, 0, 0, 0],
+        o = least_squares(lambda p, qg=qg: res([p[0], qg, p[1], p[2], p[3]]), [R0, 0, 0, 0],
                           method="lm", max_nfev=200)
         starts.append(np.array([o.x[0], qg, o.x[1], o.x[2], o.x[3]]))
     best = None
@@ -107,14 +115,43 @@ def i_minus_s(surface, r_mm: float = 3.0) -> float:
 def srax(surface, r_mm: float = 1.5, step_deg: float = 1.0) -> float:
     t = np.arange(0, 360, step_deg)
     p = axial_power(surface, r_mm * np.cos(np.deg2rad(t)), r_mm * np.sin(np.deg2rad(t)))
-    sup = t < 180
-    if not np.any(np.isfinite(p[sup])) or not np.any(np.isfinite(p[~sup])):
+    if np.sum(np.isfinite(p)) < t.size // 2:
         return float("nan")
-    ts = t[sup][np.nanargmax(p[sup])]
-    ti = t[~sup][np.nanargmax(p[~sup])]
-    ang = abs(ti - ts) % 360
-    ang = min(ang, 360 - ang)  # angle between the two semi-meridians, 0-180
+    # the two lobes of the bowtie: the steepest semi-meridian, and the steepest one at least
+    # 90 deg from it (the "above/below the horizontal" split of Rabinowitz, made robust for
+    # bowties near the horizontal meridian)
+    pa = np.where(np.isfinite(p), p, -np.inf)
+    if np.nanmax(p) - np.nanmin(p) < 0.05:  # no bowtie (a sphere to 0.05 D): no skew
+        return 0.0
+    ta = t[int(np.argmax(pa))]
+    sep = np.abs((t - ta + 180) % 360 - 180)
+    tb = t[int(np.argmax(np.where(sep >= 90, pa, -np.inf)))]
+    ang = abs(tb - ta) % 360
+    ang = min(ang, 360 - ang)  # angle between the two semi-meridians, 90-180
     return float(180.0 - ang)
+
+
+def cone_apex(surface, r_max_mm: float = 3.5, step_mm: float = 0.05) -> dict:
+    """Cone location: the peak of the tangential power map within ``r_max_mm`` (refined by a
+    parabola through the neighbours), with its power (D)."""
+    from .maps import tangential_power
+
+    g = np.arange(-r_max_mm, r_max_mm + 1e-9, step_mm)
+    X, Y = np.meshgrid(g, g)
+    T = tangential_power(surface, X, Y)
+    T = np.where((np.hypot(X, Y) <= r_max_mm) & np.isfinite(T), T, -np.inf)
+    j, i = np.unravel_index(int(np.argmax(T)), T.shape)
+
+    def refine(fm, f0, fp):
+        den = fm - 2 * f0 + fp
+        if not (np.isfinite(den) and den < 0):
+            return 0.0
+        return float(np.clip(0.5 * (fm - fp) / den, -0.5, 0.5))
+
+    dx = refine(T[j, i - 1], T[j, i], T[j, i + 1]) if 0 < i < g.size - 1 else 0.0
+    dy = refine(T[j - 1, i], T[j, i], T[j + 1, i]) if 0 < j < g.size - 1 else 0.0
+    return {"x_mm": float(g[i] + dx * step_mm), "y_mm": float(g[j] + dy * step_mm),
+            "tangential_D": float(T[j, i])}
 
 
 def kisa(central_k_D: float, i_s_D: float, ast_D: float, srax_deg: float) -> float:
@@ -154,4 +191,5 @@ def summarize(surface, conic_zone_mm: float = 8.0) -> dict:
         "conic_zone_mm": conic_zone_mm,
         "indices": {"central_k_D": ck, "i_s_D": i_s, "srax_deg": sr, "kisa_pct": ks},
         "classification": classify(ck, i_s, sr, ks),
+        "cone_apex": cone_apex(surface),
     }

@@ -205,13 +205,16 @@ class TopoMaps:
 def compute_maps(surface, half_width_mm: float = 5.0, step_mm: float = 0.05,
                  domain_radius_mm: float | None = None, bfs_zone_mm: float = 8.0) -> TopoMaps:
     """All maps on a regular grid; NaN outside ``domain_radius_mm`` (default: the surface's
-    ``domain_radius_mm`` attribute if any)."""
+    measured zone, if it carries one). The best-fit sphere uses measured points only."""
     n = int(round(2 * half_width_mm / step_mm)) + 1
     g = np.linspace(-half_width_mm, half_width_mm, n)
     X, Y = np.meshgrid(g, g)
     if domain_radius_mm is None:
-        domain_radius_mm = float(getattr(surface, "domain_radius_mm", np.inf))
-    inside = np.hypot(X, Y) <= domain_radius_mm
+        from .reconstruct import inside_zone  # the surface's measured zone, if it has one
+
+        inside = inside_zone(surface, X, Y)
+    else:
+        inside = np.hypot(X, Y) <= domain_radius_mm
     Z = np.where(inside, surface.sag(X, Y), np.nan)
     ax = np.where(inside, axial_power(surface, X, Y), np.nan)
     tg = np.where(inside, tangential_power(surface, X, Y), np.nan)
@@ -293,10 +296,8 @@ def save_map_png(path, maps: TopoMaps, kind: str = "axial", scale: str = "absolu
             levels = centre + step * (np.arange(16) - 7.5)
             scale_name = f"normalized scale, {step:g} D steps"
         colours = smolek_klyce_colours(len(levels) - 1)
-    cmap = ListedColormap(colours)
-    cmap.set_under(colours[0])
-    cmap.set_over(colours[-1])
-    cmap.set_bad((1, 1, 1, 0))
+    cmap = ListedColormap(colours).with_extremes(under=colours[0], over=colours[-1],
+                                                 bad=(1, 1, 1, 0))
     norm = BoundaryNorm(levels, cmap.N)
     fig, ax = plt.subplots(figsize=(7.2, 6.0), dpi=110)
     ext = [maps.x_mm[0], maps.x_mm[-1], maps.y_mm[0], maps.y_mm[-1]]

@@ -32,15 +32,15 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
-import scipy.linalg as sla
 import scipy.sparse as sp
 
 from .reconstruct_bspline import (
+    CholeskyGCV,
     GCVSystem,
     SplineHeight,
     conic_dsag_dr2,
-    normal_equations,
-    second_difference_penalty,
+    difference_penalty,
+    single_blas_thread,
     spline_grid,
     tensor_design,
 )
@@ -89,11 +89,11 @@ def sag_grad(surface, x, y):
     return z, gx, gy
 
 
-def intersect_rays(surface, o: np.ndarray, d: np.ndarray, iters: int = 30, tol: float = 1e-11
-                   ) -> tuple[np.ndarray, np.ndarray]:
+def intersect_rays(surface, o: np.ndarray, d: np.ndarray, iters: int = 30, tol: float = 1e-10,
+                   t0: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """First intersection of rays o + t d with the height field z = sag(x, y) (Newton from the
-    apex plane). Returns points (3, N) and a convergence mask."""
-    t = -o[2] / d[2]
+    apex plane, or from ``t0``). Returns points (3, N) and a convergence mask."""
+    t = -o[2] / d[2] if t0 is None else np.array(t0, float)
     ok = np.ones(t.size, bool)
     for _ in range(iters):
         p = o + t * d
@@ -178,15 +178,27 @@ def _fit_base_conic(x, y, sx, sy, ux, uy, w, R0, Q0, fit_q=True):
 # --------------------------------------------------------------------------------------------
 # the reconstruction
 # --------------------------------------------------------------------------------------------
-def reconstruct(device, edges: EdgeData, *, knots_mm: tuple[float, ...] = (1.2, 0.6),
+def reconstruct(device, edges: EdgeData, *, knots_mm: tuple[float, ...] = (1.2, 0.5),
                 max_iter: int = 12, tol_mm: float = 2e-6, lam: float | None = None,
                 reject_sigma: float = 5.0, r_start_mm: float | None = None,
-                zone_sectors: int = 64, debug: bool = False) -> Reconstruction:
+                zone_sectors: int = 64, debug: bool = False,
+                z_apex_mm: float = 0.0, penalty_order: int = 2) -> Reconstruction:
     """Fit the corneal surface (base conic + B-spline residual) to detected ring edges.
 
     ``knots_mm``: knot spacings coarse -> fine (the quality knob). ``lam``: fixed penalty
-    weight (default: GCV at each level).
+    weight (default: GCV at each level). ``z_apex_mm``: axial position of the corneal vertex
+    relative to the working plane (not observable from the reflections; default 0).
+    ``penalty_order``: 2 (thin plate) or 3.
     """
+    with single_blas_thread():
+        return _reconstruct(device, edges, knots_mm=knots_mm, max_iter=max_iter, tol_mm=tol_mm,
+                            lam=lam, reject_sigma=reject_sigma, r_start_mm=r_start_mm,
+                            zone_sectors=zone_sectors, debug=debug, z_apex_mm=z_apex_mm,
+                            penalty_order=penalty_order)
+
+
+def _reconstruct(device, edges, *, knots_mm, max_iter, tol_mm, lam, reject_sigma, r_start_mm,
+                 zone_sectors, debug, z_apex_mm, penalty_order) -> Reconstruction:
     from .device import pixel_to_ray
 
     t0 = time.perf_counter()
@@ -232,12 +244,15 @@ def reconstruct(device, edges: EdgeData, *, knots_mm: tuple[float, ...] = (1.2, 
     sysg = None
     for h in knots_mm:
         x0, n = spline_grid(half, h)
-        Pen = second_difference_penalty(n, n).toarray()
-        a0 = tensor_design(np.array([0.0]), np.array([0.0]), x0, x0, h, n, n).toarray().ravel()
+        Pen = difference_penalty(n, n, penalty_order)
+        a0 = tensor_design(np.array([0.0]), np.array([0.0]), x0, x0, h, n, n)
+        band = 3 * n + 3
+        final = h == knots_mm[-1]
+        tol_level = tol_mm if final else 10 * tol_mm
         lam_level = lam
         P_prev = P.copy()
         for it in range(max_iter):
-            P, ok = intersect_rays(surf, o, d)
+            P, ok = intersect_rays(surf, o, d, t0=(P[2] - o[2]) / d[2])
             z, gx, gy = sag_grad(surf, P[0], P[1])
             sx, sy, _, ux, uy = measured_slopes(P, d, unit_normal(gx, gy), ring_r, ring_z)
             fin = ok & np.isfinite(sx) & np.isfinite(sy) & np.isfinite(ux)
@@ -249,15 +264,20 @@ def reconstruct(device, edges: EdgeData, *, knots_mm: tuple[float, ...] = (1.2, 
             A = (sp.diags(uxg) @ tensor_design(xg, yg, x0, x0, h, n, n, 1, 0)
                  + sp.diags(uyg) @ tensor_design(xg, yg, x0, x0, h, n, n, 0, 1)).tocsr()
             w = w_all[good]
-            G, Atb, btb = normal_equations(A, b, w)
-            G += (1e4 * w.mean()) * np.outer(a0, a0)  # z(0,0) = 0
-            if lam_level is None or (it == 0 and lam is None):
-                sysg = GCVSystem.build(G, Pen, Atb, btb, b.size)
+            Aw = sp.diags(w) @ A
+            w0 = 1e4 * w.mean()
+            G = (A.T @ Aw).tocsr() + w0 * (a0.T @ a0)  # z(0,0) = z_apex (the working plane)
+            Atb = np.asarray(Aw.T @ b).ravel() + w0 * z_apex_mm * np.asarray(
+                a0.todense()).ravel()
+            btb = float(np.sum(w * b * b))
+            need_gcv = lam_level is None or (it == 0 and lam is None)
+            if need_gcv and n * n <= 300:  # exact GCV by simultaneous diagonalisation
+                sysg = GCVSystem.build(G.toarray(), Pen.toarray(), Atb, btb, b.size)
+            else:  # Cholesky + Hutchinson trace (one factorisation per trial weight)
+                sysg = CholeskyGCV(G, Pen, Atb, btb, b.size, band)
+            if need_gcv:
                 lam_level, rss, edf = sysg.best_lambda()
-                c = sysg.solve(lam_level)
-            else:
-                cf = sla.cho_factor(G + lam_level * Pen)
-                c = sla.cho_solve(cf, Atb)
+            c = sysg.solve(lam_level)
             new = SplineHeight(R, Q, x0, x0, h, c.reshape(n, n))
             # robust rejection (re-decided every iteration) on slope residuals of all points
             zf, gxf, gyf = sag_grad(new, P[0], P[1])
@@ -271,9 +291,10 @@ def reconstruct(device, edges: EdgeData, *, knots_mm: tuple[float, ...] = (1.2, 
             dz = float(np.nanmax(np.abs(new.sag(P[0][good], P[1][good]) - z[good])))
             dP = float(np.nanmax(np.abs(P[:, good] - P_prev[:, good])))
             P_prev = P
-            if debug: print(it, dz, dP, newly.size, lam_level)
+            if debug:
+                print(it, dz, dP, newly.size, lam_level)
             surf = new
-            if dz < tol_mm and dP < tol_mm and newly.size == 0:
+            if dz < tol_level and dP < tol_level and newly.size == 0:
                 break
         # final GCV weight at the converged geometry (reported)
         info_level = {"level": f"h={h:g}mm", "iterations": it + 1, "lambda": lam_level,
@@ -281,7 +302,7 @@ def reconstruct(device, edges: EdgeData, *, knots_mm: tuple[float, ...] = (1.2, 
         history.append(info_level)
 
     # ---- bookkeeping: residuals, measured zone, error estimate
-    P, ok = intersect_rays(surf, o, d)
+    P, ok = intersect_rays(surf, o, d, t0=(P[2] - o[2]) / d[2])
     z, gx, gy = sag_grad(surf, P[0], P[1])
     sx, sy, phi_ring, ux, uy = measured_slopes(P, d, unit_normal(gx, gy), ring_r, ring_z)
     good = ok & keep & np.isfinite(sx) & np.isfinite(ux)
@@ -310,7 +331,7 @@ def reconstruct(device, edges: EdgeData, *, knots_mm: tuple[float, ...] = (1.2, 
     return Reconstruction(surf, info)
 
 
-def _elevation_sd_um(surf: SplineHeight, sysg: GCVSystem, lam: float, sigma2: float,
+def _elevation_sd_um(surf: SplineHeight, sysg: CholeskyGCV, lam: float, sigma2: float,
                      zone_mm: float = 8.0) -> float:
     """RMS over the central zone of the posterior SD of the height relative to piston and
     tilt is not separated here: the apex constraint fixes piston, so this is the SD of the
@@ -320,9 +341,8 @@ def _elevation_sd_um(surf: SplineHeight, sysg: GCVSystem, lam: float, sigma2: fl
     inside = np.hypot(X, Y) <= zone_mm / 2
     ny, nx = surf.coeffs.shape
     B = tensor_design(X[inside], Y[inside], surf.x0_mm, surf.y0_mm, surf.h_mm, nx, ny).toarray()
-    BV = B @ sysg.V
-    var = sigma2 * np.sum(BV * BV / sysg._d(lam), axis=1)
-    return float(np.sqrt(np.mean(var)) * 1000)
+    var = sysg.posterior_var(lam, B, sigma2)
+    return float(np.sqrt(np.mean(np.maximum(var, 0))) * 1000)
 
 
 def measured_zone(x, y, sectors: int = 64) -> tuple[np.ndarray, np.ndarray]:

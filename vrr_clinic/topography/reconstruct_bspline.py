@@ -163,17 +163,15 @@ class SplineHeight:
         shape = np.broadcast(x, y).shape
         xb = np.broadcast_to(x, shape).ravel()
         yb = np.broadcast_to(y, shape).ravel()
-        ny, nx = self.coeffs.shape
-        ix, wx0 = basis_1d(xb, self.x0_mm, self.h_mm, nx, 0)
-        _, wx1 = basis_1d(xb, self.x0_mm, self.h_mm, nx, 1)
-        iy, wy0 = basis_1d(yb, self.y0_mm, self.h_mm, ny, 0)
-        _, wy1 = basis_1d(yb, self.y0_mm, self.h_mm, ny, 1)
-        c = self.coeffs[iy[:, :, None], ix[:, None, :]]
-        cx = np.einsum("ni,nji->nj", wx0, c)
-        cdx = np.einsum("ni,nji->nj", wx1, c)
-        s = np.einsum("nj,nj->n", wy0, cx)
-        sx = np.einsum("nj,nj->n", wy0, cdx)
-        sy = np.einsum("nj,nj->n", wy1, cx)
+        from .reconstruct_kernels import spline_sag_grad
+
+        xb = np.ascontiguousarray(xb, dtype=np.float64)
+        yb = np.ascontiguousarray(yb, dtype=np.float64)
+        s = np.empty(xb.size)
+        sx = np.empty(xb.size)
+        sy = np.empty(xb.size)
+        spline_sag_grad(np.ascontiguousarray(self.coeffs, dtype=np.float64), float(self.x0_mm),
+                        float(self.y0_mm), float(self.h_mm), xb, yb, s, sx, sy)
         r2 = xb * xb + yb * yb
         z = conic_sag(r2, self.radius_mm, self.Q) + s
         d = conic_dsag_dr2(r2, self.radius_mm, self.Q)
@@ -232,6 +230,29 @@ def spline_grid(half_width_mm: float, h_mm: float) -> tuple[float, int]:
 # --------------------------------------------------------------------------------------------
 # penalty and regularised solves
 # --------------------------------------------------------------------------------------------
+def difference_penalty(nx: int, ny: int, order: int = 2) -> sp.csr_matrix:
+    """Discrete thin-plate energy of order ``order`` (2 or 3) on the coefficient grid:
+    sum over |a| = order of (order choose a) ||D^a c||^2. Its null space is the polynomials
+    of degree < order (order 3 leaves a quadratic, i.e. sphero-cylindrical, residual free)."""
+    if order == 2:
+        return second_difference_penalty(nx, ny)
+    if order != 3:
+        raise ValueError("penalty order must be 2 or 3")
+
+    def dk(n, k):
+        d = sp.identity(n)
+        for _ in range(k):
+            m = d.shape[0]
+            d = sp.diags([-1.0, 1.0], [0, 1], shape=(m - 1, m)) @ d
+        return d
+
+    ix, iy = sp.identity(nx), sp.identity(ny)
+    terms = [(sp.kron(iy, dk(nx, 3)), 1.0), (sp.kron(dk(ny, 1), dk(nx, 2)), 3.0),
+             (sp.kron(dk(ny, 2), dk(nx, 1)), 3.0), (sp.kron(dk(ny, 3), ix), 1.0)]
+    return sum((w * (D.T @ D) for D, w in terms[1:]), terms[0][1] * (terms[0][0].T @ terms[0][0])
+               ).tocsr()
+
+
 def second_difference_penalty(nx: int, ny: int) -> sp.csr_matrix:
     """P = Dxx'Dxx + 2 Dxy'Dxy + Dyy'Dyy on coefficients (discrete thin-plate energy)."""
     def d2(n):
@@ -341,3 +362,125 @@ def fit_heights(x, y, z, *, radius_mm: float, Q: float, h_mm: float, half_width_
     info = {"lambda": lam, "edf": edf, "rms_mm": float(np.sqrt(np.mean(resid**2))),
             "n_points": int(b.size), "n_coeffs": int(n * n)}
     return surf, info
+
+
+# --------------------------------------------------------------------------------------------
+# Cholesky solver with a stochastic (Hutchinson) trace for GCV: one factorisation per weight
+# --------------------------------------------------------------------------------------------
+def _to_banded_lower(S: sp.spmatrix, u: int) -> np.ndarray:
+    S = sp.tril(S).tocoo()
+    m = S.shape[0]
+    ab = np.zeros((u + 1, m))
+    k = S.row - S.col
+    if k.size and k.max() > u:
+        raise ValueError("matrix bandwidth exceeds the declared band")
+    np.add.at(ab, (k, S.col), S.data)
+    return ab
+
+
+class CholeskyGCV:
+    """min ||W^{1/2}(A c - b)||^2 + lambda c'Pc with Cholesky solves; the GCV score uses a
+    Hutchinson estimate of the hat-matrix trace (fixed Rademacher probes: deterministic;
+    relative trace error ~ sqrt(2/(probes * edf)), negligible against n - edf). Dense
+    (blocked LAPACK) factorisation: faster here than LAPACK's banded one at these sizes."""
+
+    def __init__(self, G: sp.spmatrix, P: sp.spmatrix, Atb: np.ndarray, btb: float, n: int,
+                 band: int | None = None, probes: int = 8, seed: int = 12345):
+        self.G = sp.csr_matrix(G)
+        self.P = sp.csr_matrix(P)
+        self.Gd = self.G.toarray()
+        self.Pd = self.P.toarray()
+        self.Atb = Atb
+        self.btb = btb
+        self.n = n
+        rng = np.random.default_rng(seed)
+        self.Z = rng.choice([-1.0, 1.0], size=(G.shape[0], probes))
+        self.GZ = self.G @ self.Z
+        self._cache = {}
+
+    def _factor(self, lam):
+        key = float(lam)
+        if key not in self._cache:
+            self._cache = {key: sla.cho_factor(self.Gd + lam * self.Pd, lower=True)}
+        return self._cache[key]
+
+    def solve(self, lam: float, rhs: np.ndarray | None = None) -> np.ndarray:
+        return sla.cho_solve(self._factor(lam), self.Atb if rhs is None else rhs)
+
+    def gcv(self, lam: float) -> tuple[float, float, float]:
+        c = self.solve(lam)
+        rss = max(self.btb - 2 * c @ self.Atb + c @ (self.G @ c), 0.0)
+        X = self.solve(lam, self.GZ)
+        edf = float(np.mean(np.sum(self.Z * X, axis=0)))
+        denom = max(self.n - edf, 1e-9)
+        return self.n * rss / denom**2, rss, edf
+
+    def best_lambda(self, lo=1e-10, hi=1e4, num=8) -> tuple[float, float, float]:
+        from scipy.optimize import minimize_scalar
+
+        grid = np.logspace(np.log10(lo), np.log10(hi), num)
+        scores = np.array([self.gcv(g)[0] for g in grid])
+        k = int(np.argmin(scores))
+        a = np.log10(grid[max(k - 1, 0)])
+        b = np.log10(grid[min(k + 1, num - 1)])
+        res = minimize_scalar(lambda t: self.gcv(10**t)[0], bounds=(a, b), method="bounded",
+                              options={"xatol": 0.15})
+        lam = float(10 ** res.x) if res.fun <= scores[k] else float(grid[k])
+        _, rss, edf = self.gcv(lam)
+        return lam, rss, edf
+
+    def posterior_var(self, lam: float, B: np.ndarray, sigma2: float) -> np.ndarray:
+        """diag(B (G + lam P)^{-1} B') sigma^2 for rows of B (M, m)."""
+        X = self.solve(lam, np.ascontiguousarray(B.T))
+        return sigma2 * np.sum(B.T * X, axis=0)
+
+
+# --------------------------------------------------------------------------------------------
+# BLAS threads: the dense solves here are small (<= ~1000^2); on a shared or oversubscribed
+# machine OpenBLAS worker threads spin and can make them 10-50x slower. Run them on one
+# thread (what threadpoolctl does, without the dependency).
+# --------------------------------------------------------------------------------------------
+def _openblas_handles():
+    import ctypes
+
+    found = []
+    try:
+        with open("/proc/self/maps", encoding="utf-8") as fh:
+            paths = {ln.split()[-1] for ln in fh if "openblas" in ln.lower() and "/" in ln}
+    except OSError:
+        return found
+    for p in sorted(paths):
+        try:
+            lib = ctypes.CDLL(p)
+        except OSError:
+            continue
+        for get, put in (("scipy_openblas_get_num_threads64_", "scipy_openblas_set_num_threads64_"),
+                         ("scipy_openblas_get_num_threads", "scipy_openblas_set_num_threads"),
+                         ("openblas_get_num_threads", "openblas_set_num_threads")):
+            if hasattr(lib, get) and hasattr(lib, put):
+                found.append((getattr(lib, get), getattr(lib, put)))
+                break
+    return found
+
+
+class single_blas_thread:  # noqa: N801 - used as a context manager
+    """Context manager: OpenBLAS (numpy's and scipy's) on one thread, restored on exit."""
+
+    _handles = None
+
+    def __enter__(self):
+        if single_blas_thread._handles is None:
+            single_blas_thread._handles = _openblas_handles()
+        self._old = []
+        for get, put in single_blas_thread._handles:
+            try:
+                self._old.append((put, int(get())))
+                put(1)
+            except Exception:  # pragma: no cover - exotic BLAS builds
+                pass
+        return self
+
+    def __exit__(self, *exc):
+        for put, n in self._old:
+            put(n)
+        return False

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
 from numba import njit, prange
 
 #: classification of a reflected ray
@@ -58,11 +57,12 @@ def _hit_one(pr, pz, ps, px, py, pz0, dx, dy, dz):
         qa = dx * dx + dy * dy - m * m * dz * dz
         qb = 2.0 * (px * dx + py * dy - q0 * m * dz)
         qc = px * px + py * py - q0 * q0
-        roots = np.empty(2)
+        r0t = 0.0
+        r1t = 0.0
         nr = 0
         if abs(qa) < 1e-15:
             if abs(qb) > 1e-15:
-                roots[0] = -qc / qb
+                r0t = -qc / qb
                 nr = 1
         else:
             disc = qb * qb - 4.0 * qa * qc
@@ -71,16 +71,15 @@ def _hit_one(pr, pz, ps, px, py, pz0, dx, dy, dz):
             sq = math.sqrt(disc)
             qq = -0.5 * (qb + math.copysign(sq, qb))
             if qq != 0.0:
-                roots[0] = qq / qa
-                roots[1] = qc / qq
+                r0t = qq / qa
+                r1t = qc / qq
                 nr = 2
             else:
-                roots[0] = 0.0
                 nr = 1
         zlo = min(z0, z1)
         zhi = max(z0, z1)
         for k in range(nr):
-            t = roots[k]
+            t = r0t if k == 0 else r1t
             if t <= 1e-9 or t >= best_t:
                 continue
             z = pz0 + t * dz

@@ -36,7 +36,15 @@ import numpy as np
 
 from ..errors import UserError
 from .device import Device, load_device
-from .rings_kernels import edge_peaks, radial_votes
+from .rings_kernels import (
+    assign_nearest,
+    band_levels,
+    circ_median,
+    edge_peaks,
+    intrusion_reach,
+    radial_votes,
+    seed_prefix,
+)
 
 __all__ = ["RingDetection", "detect_rings", "load_image", "to_gray", "estimate_noise"]
 
@@ -137,7 +145,9 @@ def load_image(path) -> np.ndarray:
     from ..errors import require_file
 
     p = require_file(path, "image")
-    img = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
+    # ANYDEPTH|ANYCOLOR keeps 16-bit data and still applies the EXIF orientation of photos
+    # (IMREAD_UNCHANGED would ignore it and give phone photos sideways)
+    img = cv2.imread(str(p), cv2.IMREAD_ANYDEPTH | cv2.IMREAD_ANYCOLOR)
     if img is None:
         raise UserError(f"cannot read image (corrupt or unsupported format): {p}")
     return img
@@ -162,8 +172,9 @@ def to_gray(img: np.ndarray) -> np.ndarray:
         c = a[H // 4: 3 * H // 4, W // 4: 3 * W // 4]
         best, score = 0, -1.0
         for ch in range(a.shape[2]):
-            lap = cv2.Laplacian(np.ascontiguousarray(c[:, :, ch]), cv2.CV_32F, ksize=3)
-            sc = float(np.mean(np.abs(lap)))
+            x = np.ascontiguousarray(c[:, :, ch])
+            band = cv2.GaussianBlur(x, (0, 0), 1.5) - cv2.GaussianBlur(x, (0, 0), 5.0)
+            sc = float(np.std(band)) / (estimate_noise(x) + 1e-4)  # mid-frequency SNR
             if sc > score:
                 best, score = ch, sc
         a = np.ascontiguousarray(a[:, :, best])
@@ -183,11 +194,14 @@ def estimate_noise(gray: np.ndarray) -> float:
 
 
 # ------------------------------------------------------------------------------ centre
-def _coarse_center(gray: np.ndarray) -> tuple[float, float]:
+def _coarse_center(gray: np.ndarray, spacing_px: float, r_ring_max_px: float
+                   ) -> tuple[float, float]:
+    """Radial-symmetry vote on a reduced image (edge spacing kept >= ~4 px); votes reach
+    1.5x the largest ring radius expected for the device."""
     import cv2
 
     H, W = gray.shape
-    f = max(1, int(math.ceil(max(H, W) / 600)))
+    f = max(1, min(int(spacing_px // 4), int(math.ceil(max(H, W) / 512))))
     small = cv2.resize(gray, (W // f, H // f), interpolation=cv2.INTER_AREA) if f > 1 else gray
     sm = cv2.GaussianBlur(small, (0, 0), 1.0)
     gx = cv2.Sobel(sm, cv2.CV_32F, 1, 0, ksize=3)
@@ -196,13 +210,52 @@ def _coarse_center(gray: np.ndarray) -> tuple[float, float]:
     h, w = sm.shape
     thr = float(np.percentile(mag, 90))
     n_strong = int((mag >= thr).sum())
-    stride = max(1, int(math.sqrt(n_strong / 25000.0)))
+    stride = max(1, int(round(math.sqrt(n_strong / 8000.0))))
     acc = np.zeros_like(sm, dtype=np.float32)
-    r_max = int(0.35 * min(h, w))
+    r_max = int(min(0.5 * max(h, w), 1.5 * r_ring_max_px / f + 4))
     radial_votes(gx, gy, mag, thr, stride, 2, r_max, acc)
     acc = cv2.GaussianBlur(acc, (0, 0), 2.0)
+    if not acc.max() > 0:  # no edges at all: fall back to the image centre
+        return (W - 1) / 2.0, (H - 1) / 2.0
     yy, xx = np.unravel_index(int(np.argmax(acc)), acc.shape)
     return (xx + 0.5) * f - 0.5, (yy + 0.5) * f - 0.5
+
+
+def _hole_center(gray: np.ndarray, c0, r0_px: float, spacing_px: float):
+    """Centroid of the central dark hole (the reflex of the camera aperture) near ``c0``.
+
+    The window around the coarse centre is thresholded half-way between its dark and bright
+    levels; the compact, enclosed dark blob of plausible size nearest ``c0`` wins. Returns
+    None if there is none (e.g. a strut shadow runs through the centre)."""
+    import cv2
+
+    H, W = gray.shape
+    R = int(max(4 * r0_px, 6 * spacing_px, 12))
+    x0, x1 = int(max(0, c0[0] - R)), int(min(W, c0[0] + R + 1))
+    y0, y1 = int(max(0, c0[1] - R)), int(min(H, c0[1] + R + 1))
+    win = cv2.GaussianBlur(gray[y0:y1, x0:x1], (0, 0), 1.0)
+    if win.size < 64:
+        return None
+    lo, hi = np.percentile(win, [5, 95])
+    if hi - lo < 1e-3:
+        return None
+    dark = (win < 0.5 * (lo + hi)).astype(np.uint8)
+    n, lab, stats, cen = cv2.connectedComponentsWithStats(dark, connectivity=4)
+    best, bd = None, np.inf
+    h, w = dark.shape
+    for i in range(1, n):
+        x, y, ww, hh, a = stats[i]
+        if x == 0 or y == 0 or x + ww >= w or y + hh >= h:
+            continue  # touches the window: not an enclosed hole
+        if not (math.pi * (0.2 * r0_px) ** 2 <= a <= math.pi * (2.5 * r0_px) ** 2):
+            continue
+        mx, my = int(round(cen[i][0])), int(round(cen[i][1]))
+        if lab[my, mx] != i or a < 0.6 * (math.pi / 4) * ww * hh:
+            continue
+        d = math.hypot(cen[i][0] + x0 - c0[0], cen[i][1] + y0 - c0[1])
+        if d < bd:
+            best, bd = (cen[i][0] + x0, cen[i][1] + y0), d
+    return best
 
 
 def _fit_circle(x: np.ndarray, y: np.ndarray) -> tuple[float, float, float]:
@@ -226,10 +279,13 @@ def _fit_circle(x: np.ndarray, y: np.ndarray) -> tuple[float, float, float]:
 # ------------------------------------------------------------------------------ edges
 @dataclass
 class _Candidates:
-    r: list  # per meridian arrays of radii (px)
-    pol: list  # per meridian polarity (+1 / -1)
-    snr: list  # per meridian |D| / noise_D
-    sig: list  # per meridian radial sigma (px)
+    """Edge candidates, padded (M, P) arrays; ``cnt[m]`` valid entries per meridian."""
+
+    r: np.ndarray  # radii (px), increasing
+    pol: np.ndarray  # polarity (+1 / -1)
+    snr: np.ndarray  # |D| / noise_D
+    sig: np.ndarray  # radial 1-sigma (px)
+    cnt: np.ndarray
 
 
 def _polar(gray, center, angles, r0, dr, n_r):
@@ -271,73 +327,31 @@ def _edges(P, valid, r, dr, sigma_px, noise, sat_mask):
     oc = np.zeros((M, P_max))
     win = int(round(2.5 * s))
     cnt = edge_peaks(D, ok, thr, 0.25, win, oj, oo, ov, oc)
-    cand = _Candidates([], [], [], [])
-    for m in range(M):
-        c = cnt[m]
-        j = oj[m, :c]
-        rr = r[j] + oo[m, :c] * dr
-        d = ov[m, :c]
-        curv = np.abs(oc[m, :c]) / (dr * dr)  # |D''| per px^2
-        cand.r.append(rr.astype(np.float64))
-        cand.pol.append(np.sign(d).astype(np.int64))
-        cand.snr.append(np.abs(d) / nd)
-        with np.errstate(divide="ignore"):
-            sg = np.where(curv > 0, nd2 / curv, 1.0)
-        cand.sig.append(np.sqrt(sg * sg + 0.02**2))
+    jr = r[oj]
+    cr = jr + oo * dr
+    curv = np.abs(oc) / (dr * dr)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        sg = np.where(curv > 0, nd2 / curv, 1.0)
+    cand = _Candidates(np.ascontiguousarray(cr, dtype=np.float64),
+                       np.sign(ov).astype(np.int64), np.abs(ov) / nd,
+                       np.sqrt(sg * sg + 0.02**2), cnt)
     return cand, nd
 
 
-def _circ_median(R: np.ndarray, half: int, min_count: int = 3) -> np.ndarray:
-    """Circular running median along axis 1 ignoring NaN (window 2*half+1)."""
-    K, M = R.shape
-    idx = (np.arange(M)[:, None] + np.arange(-half, half + 1)[None, :]) % M
-    win = R[:, idx]  # (K, M, w)
-    cnt = np.isfinite(win).sum(axis=2)
-    with np.errstate(all="ignore"):
-        import warnings
-
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)
-            med = np.nanmedian(win, axis=2)
-    med[cnt < min_count] = np.nan
-    return med
+def _circ_median(R: np.ndarray, half: int, min_count: int = 3,
+                 where: np.ndarray | None = None) -> np.ndarray:
+    """Circular running median along axis 1 ignoring NaN (window 2*half+1); with ``where``
+    only those entries are computed (the rest are NaN)."""
+    out = np.full(R.shape, np.nan)
+    w = np.ones(R.shape, np.bool_) if where is None else np.ascontiguousarray(where, np.bool_)
+    circ_median(np.ascontiguousarray(R, dtype=np.float64), int(half), int(min_count), out, w)
+    return out
 
 
 def _seed(cand: _Candidates, K: int, pol0: int, r_min: float) -> np.ndarray:
     """Clean-prefix numbering per meridian: alternating polarity and regular spacing."""
-    M = len(cand.r)
-    R = np.full((K, M), np.nan)
-    for m in range(M):
-        rr, pp, sn = cand.r[m], cand.pol[m], cand.snr[m]
-        sel = np.nonzero(rr >= r_min)[0]
-        if sel.size == 0:
-            continue
-        # first candidate of the first polarity
-        first = None
-        for i in sel:
-            if pp[i] == pol0:
-                first = i
-                break
-        if first is None:
-            continue
-        # anything before it with the other polarity and strong = broken start; accept
-        seq = [first]
-        want = -pol0
-        i = first + 1
-        n = rr.size
-        while i < n and len(seq) < K:
-            if pp[i] != want:
-                break  # two edges of the same polarity in a row: not clean
-            gap = rr[i] - rr[seq[-1]]
-            if len(seq) >= 3:
-                sp = np.median(np.diff(rr[seq]))
-                if gap < 0.55 * sp or gap > 1.7 * sp:
-                    break
-            seq.append(i)
-            want = -want
-            i += 1
-        if len(seq) >= 3:
-            R[: len(seq), m] = rr[seq]
+    R = np.full((K, cand.r.shape[0]), np.nan)
+    seed_prefix(cand.r, cand.pol, cand.cnt, K, pol0, r_min, R)
     return R
 
 
@@ -347,77 +361,65 @@ def _assign(cand: _Candidates, R_pred: np.ndarray, polk: np.ndarray, tol_frac: f
     R = np.full((K, M), np.nan)
     S = np.full((K, M), np.nan)
     Q = np.zeros((K, M))
-    for m in range(M):
-        rr, pp = cand.r[m], cand.pol[m]
-        if rr.size == 0:
-            continue
-        pred = R_pred[:, m]
-        used = {}
-        for k in range(K):
-            p = pred[k]
-            if not np.isfinite(p):
-                continue
-            # local spacing from neighbouring predictions
-            sp = []
-            if k > 0 and np.isfinite(pred[k - 1]):
-                sp.append(p - pred[k - 1])
-            if k + 1 < K and np.isfinite(pred[k + 1]):
-                sp.append(pred[k + 1] - p)
-            spacing = min(sp) if sp else 0.15 * p
-            if spacing <= 0:
-                continue
-            tol = tol_frac * spacing
-            d = np.abs(rr - p)
-            d = np.where(pp == polk[k], d, np.inf)
-            i = int(np.argmin(d))
-            if d[i] <= tol:
-                if i in used:  # candidate claimed twice: keep the closer claim
-                    k2 = used[i]
-                    if abs(R[k2, m] - rr[i]) <= d[i]:
-                        continue
-                    R[k2, m] = np.nan
-                used[i] = k
-                R[k, m] = rr[i]
-                S[k, m] = cand.sig[m][i]
-                Q[k, m] = cand.snr[m][i]
+    assign_nearest(cand.r, cand.pol, cand.cnt, cand.sig, cand.snr,
+                   np.ascontiguousarray(R_pred, dtype=np.float64),
+                   np.ascontiguousarray(polk, dtype=np.int64), tol_frac, R, S, Q)
     return R, S, Q
 
 
 def _predict(R: np.ndarray, half: int) -> np.ndarray:
     """Per-meridian radius prediction of every ring from accepted points.
 
-    Angular running median where there is support, else extrapolation outward (and inward)
-    from the neighbouring rings on the same meridian using the angular-median spacing.
+    Angular running median where neighbouring meridians support the ring; otherwise one
+    ring outward (or inward) of a ring *found* on this meridian, using the angular-median
+    spacing. Extrapolating only one ring per pass keeps numbering errors from cascading.
     """
     K, M = R.shape
     med = _circ_median(R, half)
-    wide = _circ_median(R, 4 * half, min_count=4)
+    wide = _circ_median(R, 4 * half, min_count=4, where=~np.isfinite(med))
     pred = np.where(np.isfinite(med), med, wide)
-    # spacing model per ring (median over meridians of R_k+1 - R_k)
     with np.errstate(all="ignore"):
         import warnings
 
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)
-            sp_m = _circ_median(np.diff(pred, axis=0), 2 * half, min_count=2)
-            sp_all = np.nanmedian(np.diff(pred, axis=0), axis=1)
-    for k in range(1, K):
-        miss = ~np.isfinite(pred[k]) & np.isfinite(pred[k - 1])
-        if miss.any():
-            sp = sp_m[k - 1] if k - 1 < sp_m.shape[0] else np.full(M, np.nan)
-            sp = np.where(np.isfinite(sp), sp, sp_all[k - 1] if np.isfinite(sp_all[k - 1])
-                          else np.nan)
-            if k >= 2:
-                own = pred[k - 1] - pred[k - 2]
-                sp = np.where(np.isfinite(sp), sp, own)
-            pred[k, miss] = pred[k - 1, miss] + sp[miss]
-    for k in range(K - 2, -1, -1):
-        miss = ~np.isfinite(pred[k]) & np.isfinite(pred[k + 1])
-        if miss.any():
-            sp = sp_m[k] if k < sp_m.shape[0] else np.full(M, np.nan)
-            sp = np.where(np.isfinite(sp), sp, sp_all[k] if np.isfinite(sp_all[k]) else np.nan)
-            pred[k, miss] = pred[k + 1, miss] - sp[miss]
+            dR = np.diff(R, axis=0)
+            sp_m = _circ_median(dR, 2 * half, min_count=2)
+            sp_all = np.nanmedian(dR, axis=1)
+    sp = np.where(np.isfinite(sp_m), sp_m, sp_all[:, None])
+    for k in range(1, K):  # outward from a ring found here
+        miss = ~np.isfinite(pred[k]) & np.isfinite(R[k - 1])
+        s_k = sp[k - 1]
+        if k >= 2:
+            s_k = np.where(np.isfinite(s_k), s_k, R[k - 1] - R[k - 2])
+        ok = miss & np.isfinite(s_k)
+        pred[k, ok] = R[k - 1, ok] + s_k[ok]
+    for k in range(K - 2, -1, -1):  # inward
+        miss = ~np.isfinite(pred[k]) & np.isfinite(R[k + 1])
+        ok = miss & np.isfinite(sp[k])
+        pred[k, ok] = R[k + 1, ok] - sp[k, ok]
     return pred
+
+
+def _spacing_check(R: np.ndarray, half: int) -> np.ndarray:
+    """Drop points whose gap to the previous found ring on the same meridian disagrees with
+    the angular-median spacing (a skipped or doubled ring)."""
+    K, M = R.shape
+    with np.errstate(all="ignore"):
+        import warnings
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            dR = np.diff(R, axis=0)
+            sp = _circ_median(dR, 2 * half, min_count=3)
+            sp = np.where(np.isfinite(sp), sp, np.nanmedian(dR, axis=1)[:, None])
+    out = R.copy()
+    for k in range(1, K):
+        gap = R[k] - R[k - 1]
+        e = sp[k - 1]
+        bad = np.isfinite(gap) & np.isfinite(e) & ((gap < 0.5 * e) | (gap > 1.6 * e))
+        out[k, bad] = np.nan
+    return out
 
 
 def _number_rings(cand: _Candidates, K: int, polk: np.ndarray, r_min: float, M: int):
@@ -425,20 +427,40 @@ def _number_rings(cand: _Candidates, K: int, polk: np.ndarray, r_min: float, M: 
     R0 = _seed(cand, K, int(polk[0]), r_min)
     # robustify the seeds: drop seeds far from the angular median
     med = _circ_median(R0, half)
-    bad = np.abs(R0 - med) > 0.3 * np.nanmedian(np.diff(med, axis=0)) if np.isfinite(med).any() else np.zeros_like(R0, bool)
+    if np.isfinite(med).any():
+        bad = np.abs(R0 - med) > 0.3 * np.nanmedian(np.diff(med, axis=0))
+    else:
+        bad = np.zeros_like(R0, bool)
     R0[bad] = np.nan
     R = R0
     S = Q = None
-    for _ in range(3):
+    for _ in range(5):
         pred = _predict(R, half)
         R, S, Q = _assign(cand, pred, polk, 0.35)
+        R = _spacing_check(R, half)
     # final outlier rejection against a narrow angular median
     med = _circ_median(R, max(2, M // 128), min_count=3)
+    wide = _circ_median(R, max(4, M // 32), min_count=3, where=~np.isfinite(med))
+    med = np.where(np.isfinite(med), med, wide)
     res = R - med
     mad = np.nanmedian(np.abs(res)) if np.isfinite(res).any() else 0.0
     lim = max(1.0, 5 * 1.4826 * mad)
-    out = np.abs(res) > lim
+    out = (np.abs(res) > lim) | (np.isfinite(R) & ~np.isfinite(med))  # outliers, isolated
     R[out] = np.nan
+    # edge strength: a lid margin or skin edge taken for a ring edge has the wrong contrast
+    Qf = np.where(np.isfinite(R), Q, np.nan)
+    qmed = _circ_median(Qf, max(3, M // 32), min_count=3)
+    import warnings
+
+    with warnings.catch_warnings(), np.errstate(all="ignore"):
+        warnings.simplefilter("ignore", RuntimeWarning)
+        lr = np.log(Qf / qmed)
+        # tolerance adapts to how much the edge strength varies naturally along each ring
+        mad = 1.4826 * np.nanmedian(np.abs(lr), axis=1)
+    thr = np.maximum(math.log(1.6), 4.0 * np.nan_to_num(mad, nan=0.0))[:, None]
+    weak = np.isfinite(lr) & (np.abs(lr) > thr)
+    R[weak] = np.nan
+    S = np.where(np.isfinite(R), S, np.nan)
     return R, S, Q, res
 
 
@@ -474,22 +496,41 @@ def detect_rings(image, device: Device | str | None = None, n_meridians: int = 2
     K = dev.n_edges
     polk = dev.edge_polarity
     angles = np.arange(n_meridians) * (2 * math.pi / n_meridians)
-    c = center_px if center_px is not None else _coarse_center(gray)
+    # expected ring image radii (device model on its reference sphere, scaled to this image)
+    from .synth_sphere import sphere_edge_image_radius_px
+
+    try:
+        exp_r = (sphere_edge_image_radius_px(dev, dev.reference_radius_mm)
+                 * (W / dev.camera.width_px))
+        spacing_exp = float(np.median(np.diff(exp_r)))
+        r_ring_max = float(exp_r[-1])
+    except ValueError:
+        spacing_exp, r_ring_max = 8.0, 0.4 * min(H, W)
+    if center_px is not None:
+        c = center_px
+    else:
+        c = _coarse_center(gray, spacing_exp, r_ring_max)
+        r0_exp = float(exp_r[0]) if "exp_r" in locals() else 2 * spacing_exp
+        hc = _hole_center(gray, c, r0_exp, spacing_exp)
+        if hc is not None:
+            c = hc
     r_min = 2.0
     det = None
-    for it in range(3):
+    n_iter = 6
+    for it in range(n_iter):
         cx, cy = float(c[0]), float(c[1])
         rmax = r_max_px or max(math.hypot(max(cx, W - cx), max(cy, H - cy)), 8.0)
         n_r = int(rmax / dr_px)
         P, valid, r = _polar(gray, (cx, cy), angles, r_min, dr_px, n_r)
-        import cv2 as _cv
-
-        satp = _cv.remap(sat.astype(np.float32), *_polar_maps((cx, cy), angles, r), _cv.INTER_NEAREST) > 0.5
+        satp = cv2.remap(sat.astype(np.float32), *_polar_maps((cx, cy), angles, r),
+                         cv2.INTER_NEAREST) > 0.5
         sg = sigma_px if sigma_px is not None else 1.0
         cand, nd = _edges(P, valid, r, dr_px, sg, noise, satp)
         Rk, Sk, Qk, res = _number_rings(cand, K, polk, r_min + 1.0, n_meridians)
+        Rk = _reject_disturbed_bands(P, valid, r_min, dr_px, Rk, polk, sg, n_meridians)
+        Sk = np.where(np.isfinite(Rk), Sk, np.nan)
         det = (cx, cy, Rk, Sk, Qk, res)
-        if center_px is not None or it == 2:
+        if center_px is not None or it == n_iter - 1:
             break
         # refine: centre of a circle through the innermost edge (fall back: next edges)
         newc = None
@@ -504,8 +545,7 @@ def detect_rings(image, device: Device | str | None = None, n_meridians: int = 2
                 break
         if newc is None:
             break
-        if math.hypot(newc[0] - cx, newc[1] - cy) < 0.01:
-            c = newc
+        if math.hypot(newc[0] - cx, newc[1] - cy) < 0.05:
             break
         c = newc
     cx, cy, Rk, Sk, Qk, res = det
@@ -523,22 +563,100 @@ def detect_rings(image, device: Device | str | None = None, n_meridians: int = 2
     )
 
 
+def _reject_disturbed_bands(P, valid, r0, dr, R, polk, sigma_px, M):
+    """Drop edges whose neighbouring band is not uniform on this meridian.
+
+    A bright band whose interior dips well below its typical level (or a dark band with a
+    bright intrusion) is crossed by a lash, the lid margin, a strut shadow or a glint; the
+    edges bounding it there are biased, so both are rejected (and on the adjacent
+    meridians). Typical levels are angular medians per band."""
+    K = R.shape[0]
+    if K < 2 or not np.isfinite(R).any():
+        return R
+    # band ends: the found edges, or (one missing) the other end -/+ the typical band width
+    with np.errstate(invalid="ignore"):
+        import warnings
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            wd = R[1:] - R[:-1]
+            wtyp = _circ_median(wd, max(4, M // 32), min_count=3)
+            wtyp = np.where(np.isfinite(wtyp), wtyp, np.nanmedian(wd, axis=1)[:, None])
+    A = np.where(np.isfinite(R[:-1]), R[:-1], R[1:] - wtyp)
+    B = np.where(np.isfinite(R[1:]), R[1:], R[:-1] + wtyp)
+    A = np.ascontiguousarray(A)
+    B = np.ascontiguousarray(B)
+    Pf = np.ascontiguousarray(P, dtype=np.float32)
+    lo = np.empty((K - 1, M))
+    hi = np.empty((K - 1, M))
+    band_levels(Pf, valid, float(r0), float(dr), A, B, 2.5 * sigma_px, lo, hi)
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        bright = polk[:-1] > 0  # band after edge k is bright
+        level = np.where(bright[:, None], lo, hi)  # the level that an intrusion disturbs
+        typ = _circ_median(level, max(3, M // 32), min_count=3)
+        typ = np.where(np.isfinite(typ), typ, np.nanmedian(level, axis=1)[:, None])
+        # contrast: typical bright minus typical dark level around the pattern
+        bl = np.nanmedian(np.where(bright[:, None], lo, np.nan))
+        dl = np.nanmedian(np.where(~bright[:, None], hi, np.nan))
+    contrast = bl - dl if np.isfinite(bl) and np.isfinite(dl) and bl > dl else None
+    if contrast is None:
+        return R
+    d_in = np.empty((K - 1, M))
+    d_out = np.empty((K - 1, M))
+    intrusion_reach(Pf, valid, float(r0), float(dr), A, B, 2.5 * sigma_px,
+                    np.ascontiguousarray(typ), 0.35 * contrast, np.ascontiguousarray(bright),
+                    d_in, d_out)
+    reach = 2.5 * sigma_px + 2.0  # an intrusion this close to an edge biases it
+    width = B - A
+    with np.errstate(invalid="ignore"):
+        extent = width - d_in - d_out  # radial extent of the intrusion
+        wide = np.isfinite(extent) & (extent > 0.4 * (width - 5.0 * sigma_px))
+    bad_k = np.zeros(R.shape, bool)
+    bad_k[:-1] |= (d_in < reach) | wide  # a wide intrusion (a lash along the band) spoils both
+    bad_k[1:] |= (d_out < reach) | wide
+    if not bad_k.any():
+        return R
+    bad_k = bad_k | np.roll(bad_k, 1, axis=1) | np.roll(bad_k, -1, axis=1)
+    out = R.copy()
+    out[bad_k] = np.nan
+    return out
+
+
 def _glint_mask(gray: np.ndarray) -> np.ndarray:
-    """Compact saturated blobs (specular glints), dilated; ring arcs that merely clip are
-    long and thin and are not masked."""
+    """Specular glints, dilated: every saturated blob when the rings stay below saturation,
+    else only compact round saturated blobs (ring arcs that merely clip are long and thin)."""
     import cv2
 
-    sat = (gray >= 0.99 * float(gray.max())) & (gray > 0.5)
+    sat = gray >= 0.99  # saturated relative to the full scale of the file
     out = np.zeros(gray.shape, bool)
     if not sat.any() or sat.mean() > 0.3:
         return out
-    n, lab, stats, _ = cv2.connectedComponentsWithStats(sat.astype(np.uint8), connectivity=8)
+    # do the rings themselves clip? (typical bright level of the unsaturated pixels)
+    unsat = gray[~sat]
+    rings_clip = unsat.size == 0 or float(np.percentile(unsat, 99.5)) > 0.93
+    n, lab, stats, cen = cv2.connectedComponentsWithStats(sat.astype(np.uint8), connectivity=8)
+    lim = 0.08 * max(gray.shape)
+    disks = []
     for i in range(1, n):
         x, y, w, h, a = stats[i]
-        if w >= 3 and h >= 3 and a >= 0.6 * (math.pi / 4) * w * h and max(w, h) <= 3 * min(w, h):
-            out[y:y + h, x:x + w] |= lab[y:y + h, x:x + w] == i
-    if out.any():
-        out = cv2.dilate(out.astype(np.uint8), np.ones((7, 7), np.uint8)).astype(bool)
+        if w > lim or h > lim:
+            continue  # a large saturated area (illuminated cone, skin): not a glint
+        mx, my = int(round(cen[i][0])), int(round(cen[i][1]))
+        if not rings_clip:
+            if a >= 4:  # rings stay below saturation: any small saturated blob is a glint
+                disks.append((cen[i], math.sqrt(a / math.pi)))
+            continue
+        if (3 <= w and 3 <= h and a >= 0.7 * (math.pi / 4) * w * h
+                and max(w, h) <= 1.5 * min(w, h) and lab[my, mx] == i):
+            disks.append((cen[i], math.sqrt(a / math.pi)))
+    if disks:
+        m8 = np.zeros(gray.shape, np.uint8)
+        for (cx, cy), rr in disks:  # the glint plus its halo
+            cv2.circle(m8, (int(round(cx)), int(round(cy))), int(math.ceil(1.5 * rr + 3)), 1, -1)
+        out = m8.astype(bool)
     return out
 
 

@@ -12,14 +12,15 @@ from numba import njit
 def radial_votes(gx, gy, mag, thr, stride, r_min, r_max, acc):
     """Fast radial-symmetry voting: each strong-gradient pixel votes along its gradient line.
 
-    Concentric ring edges all vote for their common centre; lashes, lid margins and other
+    Concentric ring edges all vote for their common centre (weight 1/r, so inner and outer
+    rings count alike); lashes, lid margins and other
     straight-ish edges spread their votes. ``acc`` (H, W) float32 is incremented in place.
     """
     H, W = gx.shape
     for y in range(0, H, stride):
         for x in range(0, W, stride):
             m = mag[y, x]
-            if m < thr:
+            if m < thr or m <= 0.0:
                 continue
             ux = gx[y, x] / m
             uy = gy[y, x] / m
@@ -29,7 +30,7 @@ def radial_votes(gx, gy, mag, thr, stride, r_min, r_max, acc):
                     py = int(y + sgn * r * uy + 0.5)
                     if px < 0 or py < 0 or px >= W or py >= H:
                         break
-                    acc[py, px] += 1.0
+                    acc[py, px] += 1.0 / r  # each ring counts equally, whatever its size
 
 
 @njit(cache=True)
@@ -90,3 +91,188 @@ def edge_peaks(D, valid, thr, rel, win, out_j, out_off, out_val, out_curv):
                 c += 1
         counts[m] = c
     return counts
+
+
+@njit(cache=True)
+def seed_prefix(cr, cp, cnt, K, pol0, r_min, out):
+    """Clean-prefix numbering per meridian (see rings._seed); ``out`` (K, M) NaN-filled."""
+    M = cr.shape[0]
+    seq = np.empty(K, dtype=np.int64)
+    for m in range(M):
+        n = cnt[m]
+        first = -1
+        for i in range(n):
+            if cr[m, i] >= r_min and cp[m, i] == pol0:
+                first = i
+                break
+        if first < 0:
+            continue
+        ns = 1
+        seq[0] = first
+        want = -pol0
+        i = first + 1
+        while i < n and ns < K:
+            if cp[m, i] != want:
+                break
+            gap = cr[m, i] - cr[m, seq[ns - 1]]
+            if ns >= 3:
+                # median of the previous spacings
+                d = np.empty(ns - 1)
+                for q in range(ns - 1):
+                    d[q] = cr[m, seq[q + 1]] - cr[m, seq[q]]
+                d.sort()
+                h = (ns - 1) // 2
+                sp = d[h] if (ns - 1) % 2 == 1 else 0.5 * (d[h - 1] + d[h])
+                if gap < 0.55 * sp or gap > 1.7 * sp:
+                    break
+            seq[ns] = i
+            ns += 1
+            want = -want
+            i += 1
+        if ns >= 3:
+            for q in range(ns):
+                out[q, m] = cr[m, seq[q]]
+
+
+@njit(cache=True)
+def assign_nearest(cr, cp, cnt, csig, csnr, pred, polk, tol_frac, R, S, Q):
+    """Per meridian, give each ring the nearest same-polarity candidate within tolerance."""
+    K, M = pred.shape
+    for m in range(M):
+        n = cnt[m]
+        if n == 0:
+            continue
+        owner = np.full(n, -1, dtype=np.int64)
+        for k in range(K):
+            p = pred[k, m]
+            if not np.isfinite(p):
+                continue
+            spacing = 1e300
+            if k > 0 and np.isfinite(pred[k - 1, m]):
+                spacing = min(spacing, p - pred[k - 1, m])
+            if k + 1 < K and np.isfinite(pred[k + 1, m]):
+                spacing = min(spacing, pred[k + 1, m] - p)
+            if spacing == 1e300:
+                spacing = 0.15 * p
+            if spacing <= 0.0:
+                continue
+            tol = tol_frac * spacing
+            best = -1
+            bd = 1e300
+            for i in range(n):
+                if cp[m, i] != polk[k]:
+                    continue
+                d = abs(cr[m, i] - p)
+                if d < bd:
+                    bd = d
+                    best = i
+            if best < 0 or bd > tol:
+                continue
+            k2 = owner[best]
+            if k2 >= 0:
+                if abs(R[k2, m] - cr[m, best]) <= bd:
+                    continue
+                R[k2, m] = np.nan
+                S[k2, m] = np.nan
+                Q[k2, m] = 0.0
+            owner[best] = k
+            R[k, m] = cr[m, best]
+            S[k, m] = csig[m, best]
+            Q[k, m] = csnr[m, best]
+
+
+@njit(cache=True)
+def circ_median(R, half, min_count, out, where):
+    """Circular running median along axis 1 of (K, M), ignoring NaN; only entries with
+    ``where`` true are computed (others are left untouched)."""
+    K, M = R.shape
+    buf = np.empty(2 * half + 1)
+    for k in range(K):
+        for m in range(M):
+            if not where[k, m]:
+                continue
+            c = 0
+            for o in range(-half, half + 1):
+                v = R[k, (m + o) % M]
+                if v == v:  # not NaN: insertion sort into buf[:c]
+                    q = c
+                    while q > 0 and buf[q - 1] > v:
+                        buf[q] = buf[q - 1]
+                        q -= 1
+                    buf[q] = v
+                    c += 1
+            if c < min_count or c == 0:
+                out[k, m] = np.nan
+                continue
+            h = c // 2
+            out[k, m] = buf[h] if c % 2 == 1 else 0.5 * (buf[h - 1] + buf[h])
+
+
+@njit(cache=True)
+def band_levels(P, valid, r0, dr, A, B, margin_px, lo_out, hi_out):
+    """Min and max of the polar profile inside each band [A, B] (``margin_px`` inside both
+    ends); A, B are (bands, M) inner/outer edge radii, NaN where unknown."""
+    K1, M = A.shape
+    nR = P.shape[1]
+    for m in range(M):
+        for k in range(K1):
+            a = A[k, m]
+            b = B[k, m]
+            lo_out[k, m] = np.nan
+            hi_out[k, m] = np.nan
+            if not (a == a and b == b):
+                continue
+            ja = int(math.ceil((a + margin_px - r0) / dr))
+            jb = int(math.floor((b - margin_px - r0) / dr))
+            if jb < ja:
+                continue
+            mn = 1e300
+            mx = -1e300
+            ok = False
+            for j in range(max(ja, 0), min(jb + 1, nR)):
+                if not valid[m, j]:
+                    continue
+                v = P[m, j]
+                ok = True
+                if v < mn:
+                    mn = v
+                if v > mx:
+                    mx = v
+            if ok:
+                lo_out[k, m] = mn
+                hi_out[k, m] = mx
+
+
+@njit(cache=True)
+def intrusion_reach(P, valid, r0, dr, A, B, margin_px, typ, thr, bright, d_in, d_out):
+    """For each band (edges k, k+1) on each meridian: distance from edge k to the nearest
+    interior sample that deviates from the typical level ``typ`` by more than ``thr`` toward
+    the other level (``d_in``), and from the farthest such sample to edge k+1 (``d_out``);
+    +inf where the band is undisturbed or unknown. Bands are [A, B] as in band_levels."""
+    K1, M = A.shape
+    nR = P.shape[1]
+    for m in range(M):
+        for k in range(K1):
+            d_in[k, m] = np.inf
+            d_out[k, m] = np.inf
+            a = A[k, m]
+            b = B[k, m]
+            t = typ[k, m]
+            if not (a == a and b == b and t == t):
+                continue
+            ja = int(math.ceil((a + margin_px - r0) / dr))
+            jb = int(math.floor((b - margin_px - r0) / dr))
+            first = -1
+            last = -1
+            for j in range(max(ja, 0), min(jb + 1, nR)):
+                if not valid[m, j]:
+                    continue
+                v = P[m, j]
+                dev = (t - v) if bright[k] else (v - t)
+                if dev > thr:
+                    if first < 0:
+                        first = j
+                    last = j
+            if first >= 0:
+                d_in[k, m] = r0 + first * dr - a
+                d_out[k, m] = b - (r0 + last * dr)

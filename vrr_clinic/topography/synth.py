@@ -27,7 +27,7 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from .device import Device, load_device, pixel_to_ray
-from .render_kernels import HIT, HOLE, NOREFLECT, band_values, target_hits
+from .render_kernels import HIT, NOREFLECT, band_values, target_hits
 from .surface_file import SurfaceSpec
 
 __all__ = ["SynthOptions", "Scene", "SynthResult", "render", "trace_pixels",
@@ -55,6 +55,7 @@ class SynthOptions:
     breakup: bool = False
     seed: int = 0
     n_truth_meridians: int = 360
+    truth: bool = True  # compute the ground truth (edge positions per meridian)
 
 
 @dataclass
@@ -115,7 +116,8 @@ def trace_pixels(scene: Scene, x_px, y_px):
 def _band(scene: Scene, s, cls, width_s):
     pl = scene.device.placido
     out = np.empty(s.size)
-    band_values(s, cls, width_s, scene.device.edge_s_mm, scene.device.edge_polarity.astype(np.float64),
+    band_values(s, cls, width_s, scene.device.edge_s_mm,
+                scene.device.edge_polarity.astype(np.float64),
                 pl.dark_level, pl.bright_level, 0.0, pl.dark_level, out)
     return out
 
@@ -163,7 +165,8 @@ def truth_radius_along(scene: Scene, edges, center_px, angles_rad, r_max_px=None
     ``angles_rad`` are counterclockwise from +x as seen in the image (so the pixel offset is
     ``(cos a, -sin a)``). Returns (len(edges), len(angles)); NaN where the edge is not imaged
     along that meridian (beyond the cornea, or the ray leaves the target). The first crossing
-    of the edge's arc length going outward is returned, refined by 60 bisections.
+    of the edge's arc length going outward is returned, refined by 44 bisections
+    (to ~1e-13 px).
     """
     dev = scene.device
     edges = np.atleast_1d(np.asarray(edges, dtype=np.int64))
@@ -196,7 +199,7 @@ def truth_radius_along(scene: Scene, edges, center_px, angles_rad, r_max_px=None
     a = lo[m].copy()
     b = a + step_px
     target = se[ie]
-    for _ in range(60):
+    for _ in range(44):
         mid = 0.5 * (a + b)
         sm, _, cm, _ = trace_pixels(scene, cx + mid * ca[jj], cy + mid * sa[jj])
         below = (cm == HIT) & (sm < target)
@@ -212,7 +215,7 @@ def _eye_mm_grid(dev: Device, decenter_mm, H, W):
     cam = dev.camera
     xs = (np.arange(W) - cam.cx_px) / cam.focal_x_px * (-cam.z_mm) - decenter_mm[0]
     ys = -(np.arange(H) - cam.cy_px) / cam.focal_y_px * (-cam.z_mm) - decenter_mm[1]
-    return np.meshgrid(xs, ys)
+    return np.meshgrid(xs.astype(np.float32), ys.astype(np.float32))
 
 
 def _smooth_noise(rng, H, W, scale_px):
@@ -226,16 +229,22 @@ def _smooth_noise(rng, H, W, scale_px):
 
 def _background(dev, opts, rng, H, W):
     """Iris with radial striations, a dark pupil and the sclera (relative radiance)."""
+    import cv2
+
     X, Y = _eye_mm_grid(dev, opts.decenter_mm, H, W)
-    r = np.hypot(X, Y)
-    th = np.arctan2(Y, X)
-    pupil_r = 1.6 + 0.4 * rng.random()
-    limbus = 5.9
-    stri = 0.5 + 0.5 * np.sin(th * (60 + 20 * rng.random()) + 3 * np.sin(th * 7))
-    iris = 0.06 + 0.05 * stri * np.clip((r - pupil_r) / 1.0, 0, 1)
-    bg = np.where(r < pupil_r, 0.015, iris)
-    sclera = 0.55 + 0.05 * _smooth_noise(rng, H, W, 8.0)
-    w = np.clip((r - limbus) / 0.25, 0, 1)
+    r, th = cv2.cartToPolar(X, Y)  # float32, th in [0, 2 pi)
+    pupil_r = np.float32(1.6 + 0.4 * rng.random())
+    limbus = np.float32(5.9)
+    f1 = np.float32(60 + 20 * rng.random())
+    stri = np.float32(0.5) + np.float32(0.5) * np.sin(th * f1 + np.float32(3) * np.sin(th * 7))
+    iris = np.float32(0.06) + np.float32(0.05) * stri * np.clip(r - pupil_r, 0, 1)
+    bg = np.where(r < pupil_r, np.float32(0.015), iris)
+    # the sclera texture varies slowly: make it on a 4x coarser grid
+    hs, ws = max(8, H // 4), max(8, W // 4)
+    sc = _smooth_noise(rng, hs, ws, 2.0)
+    sclera = np.float32(0.55) + np.float32(0.05) * cv2.resize(sc, (W, H),
+                                                              interpolation=cv2.INTER_LINEAR)
+    w = np.clip((r - limbus) / np.float32(0.25), 0, 1)
     return (bg * (1 - w) + sclera * w).astype(np.float32), X, Y
 
 
@@ -307,7 +316,8 @@ def render(spec: SurfaceSpec, device: Device | str | None = None,
         es = dev.edge_s_mm
         idx = np.clip(np.searchsorted(es, s), 1, es.size - 1)
         dist = np.minimum(np.abs(s - es[idx - 1]), np.abs(s - es[idx]))
-        near = (cls == HIT) & (g > 0) & (dist < 0.75 * g * math.sqrt(2))
+        # the edge passes within the pixel (<= 0.71 px from its centre), with a margin
+        near = (cls == HIT) & (g > 0) & (dist < 0.75 * g)
         # also pixels at class boundaries (limbus, hole rim)
         c = cls.astype(np.int16)
         bnd = np.zeros_like(near)
@@ -372,7 +382,7 @@ def render(spec: SurfaceSpec, device: Device | str | None = None,
         out = np.clip(np.rint(dn), 0, 255).astype(np.uint8)
 
     # 4) ground truth
-    truth = _truth(scene, opts, occl, cls)
+    truth = _truth(scene, opts, occl, cls) if opts.truth else {}
     return SynthResult(img, out, truth, occl, time.perf_counter() - t0, n_rays)
 
 

@@ -15,12 +15,14 @@ pixel ``(K_h // 2, K_w // 2)``):
    shifted kernels over the bright pixels (numba, parallel over output rows) when that is
    cheaper, else by float64 FFTs.
 4. **Far pass** (optional, the wide-angle glare tail): the smooth far part of the kernel applied
-   on a grid decimated by ``decimate`` (block sums of the image, float64 FFT, Keys-cubic
-   interpolation back), rescaled so its energy is exact. See :mod:`.glare`.
+   on a grid decimated by ``decimate`` (linear splatting onto coarse nodes, float64 FFT,
+   Keys-cubic interpolation back), rescaled so its energy is exact. See :mod:`.glare`. With
+   no bright pixels it is skipped (``far_mode="auto"``): its energy is added as a uniform veil.
 5. **Boundary rule** ``"reflect"`` (default): the frame's edges are mirrors for scattered
    light. The part of the linear convolution that falls outside the frame is folded back
    into it (half-sample symmetric reflection, repeated if the kernel is wider than the
-   frame). Total energy is then conserved exactly; for a point-symmetric kernel this equals
+   frame). Total energy is then conserved exactly; for a kernel symmetric about both axes
+   (e.g. any radial PSF) this equals
    convolving a mirror-extended scene. ``"zero"`` discards light leaving the frame (energy out
    < energy in, reported).
 6. Output clipped at 0 (FFT round-off only) and returned as float32 ``(H, W[, C])``.
@@ -91,7 +93,7 @@ def resample_psf(psf: np.ndarray, psf_arcmin_per_px: float, image_arcmin_per_px:
     nx, cdx = dst(w, cx)
     ay = _overlap_matrix(h, cy, psf_arcmin_per_px, ny, cdy, image_arcmin_per_px)
     ax = _overlap_matrix(w, cx, psf_arcmin_per_px, nx, cdx, image_arcmin_per_px)
-    out = ay @ a @ ax.T if a.ndim == 2 else np.einsum("ij,cjk,lk->cil", ay, a, ax)
+    out = ay @ a @ ax.T if a.ndim == 2 else np.stack([ay @ plane @ ax.T for plane in a])
     return np.clip(out, 0.0, None)
 
 
@@ -109,22 +111,30 @@ def pad_kernel(k: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
 
 # --------------------------------------------------------------------------- folding
 
-def _fold_axis(a: np.ndarray, offset: int, n: int, axis: int, boundary: str) -> np.ndarray:
-    """Map a linear-convolution axis (frame starting at ``offset``, length n) into the frame."""
+def _fold_axis(a: np.ndarray, offset: int, n: int, axis: int, boundary: str,
+               start: int = 0) -> np.ndarray:
+    """Map a linear-convolution axis into the frame.
+
+    The frame occupies linear indices ``offset … offset + n − 1``; ``a``'s index 0 is linear
+    index ``start`` (so a sub-block of the linear result can be folded on its own).
+    """
     a = np.moveaxis(a, axis, -1)
     L = a.shape[-1]
-    if boundary == "zero":
-        out = a[..., offset:offset + n].copy()
-        return np.moveaxis(out, -1, axis)
     out = np.zeros(a.shape[:-1] + (n,), dtype=a.dtype)
-    k_lo = math.floor(-offset / n)
-    k_hi = math.ceil((L - offset) / n)
+    lo = start - offset  # frame position of a[..., 0]
+    if boundary == "zero":
+        p0, p1 = max(0, lo), min(n, lo + L)
+        if p1 > p0:
+            out[..., p0:p1] = a[..., p0 - lo:p1 - lo]
+        return np.moveaxis(out, -1, axis)
+    k_lo = math.floor(lo / n)
+    k_hi = math.ceil((lo + L) / n)
     for k in range(k_lo, k_hi):
-        p0 = max(k * n, -offset)
-        p1 = min((k + 1) * n, L - offset)
+        p0 = max(k * n, lo)
+        p1 = min((k + 1) * n, lo + L)
         if p1 <= p0:
             continue
-        src = a[..., p0 + offset:p1 + offset]
+        src = a[..., p0 - lo:p1 - lo]
         q0, q1 = p0 - k * n, p1 - k * n
         if k % 2 == 0:
             out[..., q0:q1] += src
@@ -133,10 +143,77 @@ def _fold_axis(a: np.ndarray, offset: int, n: int, axis: int, boundary: str) -> 
     return np.moveaxis(out, -1, axis)
 
 
-def fold(lin: np.ndarray, cy: int, cx: int, H: int, W: int, boundary: str) -> np.ndarray:
-    """Bring a linear convolution ``(…, H+Kh−1, W+Kw−1)`` back onto the ``(H, W)`` frame."""
-    out = _fold_axis(lin, cy, H, lin.ndim - 2, boundary)
-    return _fold_axis(out, cx, W, out.ndim - 1, boundary)
+def _segments(L: int, lo: int, n: int, boundary: str):
+    """(source slice, destination slice, reversed) pieces mapping positions lo … lo+L−1
+    of an axis onto the frame 0 … n−1 (mirror blocks alternate direction)."""
+    out = []
+    k_lo, k_hi = math.floor(lo / n), math.ceil((lo + L) / n)
+    for k in range(k_lo, k_hi):
+        if boundary == "zero" and k != 0:
+            continue
+        p0, p1 = max(k * n, lo), min((k + 1) * n, lo + L)
+        if p1 <= p0:
+            continue
+        q0, q1 = p0 - k * n, p1 - k * n
+        src = slice(p0 - lo, p1 - lo)
+        if k % 2 == 0:
+            out.append((src, slice(q0, q1), False))
+        else:
+            out.append((src, slice(n - q1, n - q0), True))
+    return out
+
+
+def fold_add(out: np.ndarray, block: np.ndarray, cy: int, cx: int, boundary: str,
+             start: tuple[int, int]) -> None:
+    """out (…, H, W) += the fold of a sub-block of a linear convolution, in place."""
+    H, W = out.shape[-2:]
+    sy = _segments(block.shape[-2], start[0] - cy, H, boundary)
+    sx = _segments(block.shape[-1], start[1] - cx, W, boundary)
+    for src_y, dst_y, rev_y in sy:
+        for src_x, dst_x, rev_x in sx:
+            b = block[..., src_y, src_x]
+            if rev_y:
+                b = b[..., ::-1, :]
+            if rev_x:
+                b = b[..., ::-1]
+            out[..., dst_y, dst_x] += b
+
+
+def _fold_once(a, cy, cx, H, W, bm, rm, boundary):
+    """Fast path: every margin is at most one frame wide, so one mirror per side."""
+    F = a[..., cy:cy + H, cx:cx + W].copy()
+    if boundary == "zero":
+        return F
+
+    def cols(strip):  # fold the columns of a full-width strip
+        o = strip[..., cx:cx + W].copy()
+        if cx:
+            o[..., :cx] += strip[..., :cx][..., ::-1]
+        if rm:
+            o[..., W - rm:] += strip[..., cx + W:][..., ::-1]
+        return o
+
+    if cy:
+        F[..., :cy, :] += cols(a[..., :cy, :][..., ::-1, :])
+    if bm:
+        F[..., H - bm:, :] += cols(a[..., cy + H:, :][..., ::-1, :])
+    if cx:
+        F[..., :, :cx] += a[..., cy:cy + H, :cx][..., ::-1]
+    if rm:
+        F[..., :, W - rm:] += a[..., cy:cy + H, cx + W:][..., ::-1]
+    return F
+
+
+def fold(lin: np.ndarray, cy: int, cx: int, H: int, W: int, boundary: str,
+         start: tuple[int, int] = (0, 0)) -> np.ndarray:
+    """Bring a linear convolution ``(…, H+Kh−1, W+Kw−1)`` (or a sub-block of it starting at
+    linear index ``start``) back onto the ``(H, W)`` frame."""
+    Lh, Lw = lin.shape[-2:]
+    bm, rm = Lh - cy - H, Lw - cx - W
+    if start == (0, 0) and 0 <= cy <= H and 0 <= cx <= W and 0 <= bm <= H and 0 <= rm <= W:
+        return _fold_once(lin, cy, cx, H, W, bm, rm, boundary)
+    out = _fold_axis(lin, cy, H, lin.ndim - 2, boundary, start[0])
+    return _fold_axis(out, cx, W, out.ndim - 1, boundary, start[1])
 
 
 # --------------------------------------------------------------------------- spectra
@@ -183,9 +260,12 @@ def padded_shape(H: int, W: int, kh: int, kw: int) -> tuple[int, int]:
 
 # --------------------------------------------------------------------------- direct kernel
 
-@nb.njit(parallel=True, cache=True)
+@nb.njit(parallel=True, cache=True, fastmath=True)
 def _direct_sources(ys, xs, vals, psf, out):  # pragma: no cover - numba
-    """out[c, y+ky, x+kx] += vals[s, c] * psf[c or 0, ky, kx] (linear conv coordinates)."""
+    """out[c, y+ky, x+kx] += vals[s, c] * psf[c or 0, ky, kx] (linear conv coordinates).
+
+    Parallel over output rows (no write races); each source adds a kernel row per row.
+    """
     C = out.shape[0]
     Hl = out.shape[1]
     n = ys.shape[0]
@@ -202,9 +282,35 @@ def _direct_sources(ys, xs, vals, psf, out):  # pragma: no cover - numba
                 v = vals[s, c]
                 if v == 0.0:
                     continue
-                pc = 0 if shared else c
+                prow = psf[0 if shared else c, ky]
+                row = out[c, r, x0:x0 + Kw]
                 for kx in range(Kw):
-                    out[c, r, x0 + kx] += v * psf[pc, ky, kx]
+                    row[kx] += v * prow[kx]
+
+
+@nb.njit(cache=True, fastmath=True)
+def _direct_sources_serial(ys, xs, vals, psf, out):  # pragma: no cover - numba
+    """Serial twin of :func:`_direct_sources` for small jobs (no thread start-up)."""
+    C = out.shape[0]
+    Hl = out.shape[1]
+    n = ys.shape[0]
+    Kh = psf.shape[1]
+    Kw = psf.shape[2]
+    shared = psf.shape[0] == 1
+    for r in range(Hl):
+        for s in range(n):
+            ky = r - ys[s]
+            if ky < 0 or ky >= Kh:
+                continue
+            x0 = xs[s]
+            for c in range(C):
+                v = vals[s, c]
+                if v == 0.0:
+                    continue
+                prow = psf[0 if shared else c, ky]
+                row = out[c, r, x0:x0 + Kw]
+                for kx in range(Kw):
+                    row[kx] += v * prow[kx]
 
 
 # --------------------------------------------------------------------------- far field
@@ -214,7 +320,8 @@ class FarField:
     """The smooth, wide part of a kernel, applied on a decimated grid.
 
     ``weight(dy_px, dx_px)`` gives the kernel weight (per unit source pixel) at a
-    displacement in image pixels; it must vanish near 0 (the near kernel holds that part) and
+    displacement in image pixels; it must be even in dy and in dx (a radial glare tail:
+    one quadrant is evaluated and mirrored), vanish near 0 (the near kernel holds that part) and
     vary slowly on the scale of ``decimate`` pixels. ``total`` is its exact sum over all
     displacements inside the frame, so the far pass is rescaled to carry exactly that energy.
     """
@@ -222,6 +329,8 @@ class FarField:
     weight: Callable[[np.ndarray, np.ndarray], np.ndarray]
     decimate: int
     total: float
+    support_px: int | None = None   # the weight vanishes beyond this radius
+    bright_decimate: int | None = None  # finer step for the bright-source image
 
 
 def _keys_matrix(n_fine: int, n_nodes: int, s: int, first_node: int) -> np.ndarray:
@@ -257,7 +366,8 @@ def _splat_matrix(n_fine: int, n_coarse: int, s: int):
     return csr_matrix((vals, (rows, cols)), shape=(n_coarse + 2, n_fine))
 
 
-def far_pass(x: np.ndarray, far: FarField, boundary: str, workers: int) -> np.ndarray:
+def far_pass(x: np.ndarray, far: FarField, boundary: str, workers: int,
+             decimate: int | None = None) -> np.ndarray:
     """Apply ``far`` to ``x`` (C, H, W) float64 on a grid decimated by ``far.decimate``.
 
     Sources are splatted linearly onto coarse nodes (zeroth and first moments kept, so the
@@ -266,31 +376,52 @@ def far_pass(x: np.ndarray, far: FarField, boundary: str, workers: int) -> np.nd
     with Keys cubics. With ``reflect`` the result is rescaled to its exact energy.
     """
     C, H, W = x.shape
-    s = max(1, int(far.decimate))
+    s = max(1, int(far.decimate if decimate is None else decimate))
     Hc, Wc = -(-H // s), -(-W // s)
     sy = _splat_matrix(H, Hc, s)
     sx = _splat_matrix(W, Wc, s)
     X = np.stack([(sx @ (sy @ x[c]).T).T for c in range(C)])  # nodes -1 … Hc
     ny, nx = Hc + 2, Wc + 2
-    dy = (np.arange(-(ny - 1), ny) * s).astype(np.float64)
-    dx = (np.arange(-(nx - 1), nx) * s).astype(np.float64)
-    Fc = far.weight(dy[:, None], dx[None, :])
-    Fc[np.abs(dy) >= H, :] = 0.0  # the kernel spans the frame's displacements only
-    Fc[:, np.abs(dx) >= W] = 0.0
-    shape = padded_shape(ny, nx, 2 * ny - 1, 2 * nx - 1)
+    hk_y, hk_x = ny - 1, nx - 1
+    if far.support_px is not None:
+        hk_y = min(hk_y, -(-far.support_px // s) + 1)
+        hk_x = min(hk_x, -(-far.support_px // s) + 1)
+    # only the nodes that carry light enter the FFT (a sparse bright image is a small box)
+    occupied = np.nonzero(np.any(X != 0, axis=0))
+    if occupied[0].size == 0:
+        return np.zeros_like(x)
+    r0, r1 = int(occupied[0].min()), int(occupied[0].max()) + 1
+    c0, c1 = int(occupied[1].min()), int(occupied[1].max()) + 1
+    Xs = X[:, r0:r1, c0:c1]
+    by, bx = r1 - r0, c1 - c0
+    # the far weight is radial: evaluate one quadrant and mirror it
+    qy = (np.arange(0, hk_y + 1) * s).astype(np.float64)
+    qx = (np.arange(0, hk_x + 1) * s).astype(np.float64)
+    q = far.weight(qy[:, None], qx[None, :])
+    q[qy >= H, :] = 0.0  # the kernel spans the frame's displacements only
+    q[:, qx >= W] = 0.0
+    q = np.concatenate([q[:0:-1], q], axis=0)
+    Fc = np.concatenate([q[:, :0:-1], q], axis=1)
+    shape = padded_shape(by, bx, 2 * hk_y + 1, 2 * hk_x + 1)
     spec = sfft.rfft2(Fc, s=shape, workers=workers)
-    Y = sfft.irfft2(sfft.rfft2(X, s=shape, workers=workers) * spec, s=shape, workers=workers)
-    # linear output index n <-> node n - ny (rows), n - nx (columns)
-    Y = Y[:, :3 * ny - 2, :3 * nx - 2]
+    Y = sfft.irfft2(sfft.rfft2(Xs, s=shape, workers=workers) * spec, s=shape, workers=workers)
+    # linear output index n <-> node (r0 - 1) + n - hk (rows), likewise for columns
+    Y = Y[:, :by + 2 * hk_y, :bx + 2 * hk_x]
+    start = (r0 - 1 - hk_y, c0 - 1 - hk_x)  # node of Y[:, 0, 0]
     if boundary == "reflect":
-        Y = fold(Y, ny, nx, Hc, Wc, "reflect")  # nodes 0 … Hc-1
-        Y = np.pad(Y, ((0, 0), (2, 2), (2, 2)), mode="symmetric")  # nodes -2 … Hc+1
+        F = np.zeros((C, Hc, Wc))
+        fold_add(F, Y, 0, 0, "reflect", start)  # nodes 0 … Hc-1
+        Y = np.pad(F, ((0, 0), (2, 2), (2, 2)), mode="symmetric")  # nodes -2 … Hc+1
     else:
-        Y = Y[:, ny - 2:ny + Hc + 2, nx - 2:nx + Wc + 2]
+        F = np.zeros((C, Hc + 4, Wc + 4))  # nodes -2 … Hc+1
+        fold_add(F, Y, 0, 0, "zero", (start[0] + 2, start[1] + 2))
+        Y = F
     first_y = first_x = -2
-    uy = _keys_matrix(H, Y.shape[1], s, first_y)
-    ux = _keys_matrix(W, Y.shape[2], s, first_x)
-    fine = np.einsum("ij,cjk,lk->cil", uy, Y, ux, optimize=True)
+    from scipy.sparse import csr_matrix
+
+    uy = csr_matrix(_keys_matrix(H, Y.shape[1], s, first_y))
+    ux = csr_matrix(_keys_matrix(W, Y.shape[2], s, first_x))
+    fine = np.stack([(ux @ (uy @ Y[c]).T).T for c in range(C)])
     np.clip(fine, 0.0, None, out=fine)
     if boundary == "reflect":
         for c in range(C):
@@ -321,9 +452,11 @@ def convolve(data: np.ndarray, kernel: np.ndarray, *, boundary: str = "reflect",
              hdr_split: bool = True, bright_k: float = 10.0, bright_method: str = "auto",
              far: FarField | None = None, workers: int = 2, dim_dtype=np.float32,
              cache: SpectrumCache | None = None,
-             stimulus_cache: dict | None = None) -> ConvolutionResult:
+             stimulus_cache: dict | None = None, far_mode: str = "auto") -> ConvolutionResult:
     """Convolve an HDR image with a PSF kernel; see the module docstring for the method.
 
+    ``far_mode``: ``"auto"`` skips the wide-tail (far) pass when the image has no bright
+    pixels and spreads the tail's energy as a uniform veil instead; ``"always"`` runs it.
     ``stimulus_cache``: a dict owned by the caller for ONE image; the image's spectra are
     stored there per padded shape and reused on the next call (same image, other kernel).
     Returns the float32 image (same layout as ``data``) and an ``info`` dict with
@@ -332,6 +465,8 @@ def convolve(data: np.ndarray, kernel: np.ndarray, *, boundary: str = "reflect",
     """
     if boundary not in BOUNDARIES:
         raise UserError(f"boundary must be one of {BOUNDARIES}, got {boundary!r}")
+    if far_mode not in ("auto", "always"):
+        raise UserError(f"far_mode must be 'auto' or 'always', got {far_mode!r}")
     t0 = time.perf_counter()
     cache = DEFAULT_CACHE if cache is None else cache
     xs, channels_last = _as_stack(data)
@@ -349,21 +484,26 @@ def convolve(data: np.ndarray, kernel: np.ndarray, *, boundary: str = "reflect",
     cy, cx = kh // 2, kw // 2
     if np.any(k < 0) or not np.all(np.isfinite(k)):
         raise UserError("kernel must be finite and non-negative")
-    x64 = np.asarray(xs, dtype=np.float64)
-    if not np.all(np.isfinite(x64)) or np.any(x64 < 0):
+    if xs.dtype not in (np.float32, np.float64):
+        xs = xs.astype(np.float32)
+    if not np.isfinite(xs).all() or (xs < 0).any():
         raise UserError("image must be finite and non-negative (linear luminance)")
-    energy_in = float(x64.sum())
+    energy_in = float(xs.sum(dtype=np.float64))
     shape = padded_shape(H, W, kh, kw)
     Hl, Wl = H + kh - 1, W + kw - 1
     info: dict = {"padded_shape": list(shape), "boundary": boundary}
 
-    # ---- split
+    # ---- split (threshold from a strided sample: a heuristic, not a statistic)
     if hdr_split:
-        p99 = float(np.percentile(x64, 99.0)) if x64.size else 0.0
-        thr = bright_k * p99 if p99 > 0 else float(x64.max() if x64.size else 0.0)
-        thr = max(thr, np.finfo(np.float32).tiny)
-        mask = np.any(x64 > thr, axis=0)
-        n_bright = int(mask.sum())
+        step = max(1, int(math.ceil(math.sqrt(H * W / 2.5e5))))
+        sample = xs[:, ::step, ::step]
+        p99 = float(np.percentile(sample, 99.0)) if sample.size else 0.0
+        # an all-black image with a few lit pixels has p99 = 0: then every lit pixel is bright
+        thr = bright_k * max(p99, float(np.finfo(np.float32).tiny))
+        mask = xs[0] > thr
+        for c in range(1, C):
+            mask |= xs[c] > thr
+        n_bright = int(np.count_nonzero(mask))
     else:
         thr = math.inf
         mask = None
@@ -375,7 +515,7 @@ def convolve(data: np.ndarray, kernel: np.ndarray, *, boundary: str = "reflect",
 
     # ---- dim pass (float32 FFT)
     t1 = time.perf_counter()
-    dim = np.minimum(xs, thr) if n_bright else xs
+    dim = np.minimum(xs, np.asarray(thr, dtype=xs.dtype)) if n_bright else xs
     key = (shape, np.dtype(dim_dtype).str)
     if stimulus_cache is not None and key in stimulus_cache:
         dspec = stimulus_cache[key]
@@ -384,13 +524,17 @@ def convolve(data: np.ndarray, kernel: np.ndarray, *, boundary: str = "reflect",
         if stimulus_cache is not None:
             stimulus_cache[key] = dspec
     if k.shape[0] == 1:
-        kspec = cache.get(k[0], shape, dim_dtype, workers, digests[0])
-        prod = dspec * kspec
+        dspec = dspec * cache.get(k[0], shape, dim_dtype, workers, digests[0]) \
+            if stimulus_cache is not None else \
+            np.multiply(dspec, cache.get(k[0], shape, dim_dtype, workers, digests[0]), out=dspec)
+        prod = dspec
     else:
         prod = np.stack([dspec[c] * cache.get(k[c], shape, dim_dtype, workers, digests[c])
                          for c in range(C)])
     lin = sfft.irfft2(prod, s=shape, workers=workers)[:, :Hl, :Wl]
-    out = fold(lin, cy, cx, H, W, boundary).astype(np.float64)
+    del prod
+    out = fold(lin, cy, cx, H, W, boundary)
+    del lin
     info["dim_seconds"] = time.perf_counter() - t1
 
     # ---- bright pass (float64)
@@ -398,16 +542,22 @@ def convolve(data: np.ndarray, kernel: np.ndarray, *, boundary: str = "reflect",
     method = "none"
     if n_bright:
         ys, xs_ = np.nonzero(mask)
-        vals = np.ascontiguousarray((x64 - np.minimum(x64, thr))[:, ys, xs_].T)
+        vals = np.ascontiguousarray(
+            np.maximum(xs[:, ys, xs_].astype(np.float64) - thr, 0.0).T)
         cost_direct = n_bright * kh * kw * C / 1.5e9
         cost_fft = 2.0 * C * shape[0] * shape[1] * 2.5e-8
         method = bright_method
         if method == "auto":
             method = "direct" if cost_direct < cost_fft else "fft"
-        if method == "direct":
-            blin = np.zeros((C, Hl, Wl))
-            _direct_sources(ys.astype(np.int64), xs_.astype(np.int64), vals,
-                            np.ascontiguousarray(k), blin)
+        start = (0, 0)
+        if method == "direct":  # only the block the sources reach
+            y0, x0 = int(ys.min()), int(xs_.min())
+            blin = np.zeros((C, int(ys.max()) - y0 + kh, int(xs_.max()) - x0 + kw))
+            fn = _direct_sources if n_bright * kh * kw * C > 4_000_000 else \
+                _direct_sources_serial
+            fn((ys - y0).astype(np.int64), (xs_ - x0).astype(np.int64), vals,
+               np.ascontiguousarray(k), blin)
+            start = (y0, x0)
         elif method == "fft":
             b = np.zeros((C, H, W))
             b[:, ys, xs_] = vals.T
@@ -420,18 +570,34 @@ def convolve(data: np.ndarray, kernel: np.ndarray, *, boundary: str = "reflect",
             blin = sfft.irfft2(bspec, s=shape, workers=workers)[:, :Hl, :Wl]
         else:
             raise UserError(f"bright_method must be auto, direct or fft, got {bright_method!r}")
-        out += fold(blin, cy, cx, H, W, boundary)
+        fold_add(out, blin, cy, cx, boundary, start)
     info["bright_method"] = method
     info["bright_seconds"] = time.perf_counter() - t2
 
-    # ---- far pass
+    # ---- far pass (the wide glare tail)
     t3 = time.perf_counter()
-    if far is not None and far.total > 0:
-        out += far_pass(x64, far, boundary, workers)
+    far_method = "none"
+    if far is not None and far.total > 0 and n_bright == 0 and far_mode == "auto":
+        # no bright sources: skip the wide-tail pass; its light becomes a uniform veil with
+        # exactly its energy (the tail of a low-dynamic-range scene is nearly uniform)
+        far_method = "uniform"
+        veil = xs.sum(axis=(1, 2), dtype=np.float64) * far.total / (H * W)
+        out = out + veil[:, None, None].astype(out.dtype)
+    elif far is not None and far.total > 0:
+        far_method = "coarse"
+        x64 = np.asarray(xs, dtype=np.float64)
+        if n_bright and far.bright_decimate and far.bright_decimate != far.decimate:
+            dimx = np.minimum(x64, thr)
+            fp = far_pass(dimx, far, boundary, workers)
+            fp += far_pass(x64 - dimx, far, boundary, workers, decimate=far.bright_decimate)
+        else:
+            fp = far_pass(x64, far, boundary, workers)
+        out = out + fp
     info["far_seconds"] = time.perf_counter() - t3
+    info["far_method"] = far_method
 
     np.clip(out, 0.0, None, out=out)
-    energy_out = float(out.sum())
+    energy_out = float(out.sum(dtype=np.float64))
     res = np.ascontiguousarray(np.moveaxis(out, 0, -1) if channels_last else out[0],
                                dtype=np.float32)
     info.update(energy_in=energy_in, energy_out=energy_out,

@@ -17,12 +17,12 @@ the eye (cd/m² of veil per lx at the eye), angle θ in degrees:
 
 How the tail joins the eye PSF (:func:`glare_kernel`): the tail density (CIE for θ ≥ 0.1°;
 Spencer's second and third terms, its Gaussian core being the optics) is integrated over the
-image's pixels, out to the frame's own angular span (light scattered beyond that cannot land
-on a pixel of the simulated field). Its sum f is the glare energy fraction actually applied;
-the eye's geometric PSF keeps 1 − f, so the whole kernel sums to 1. The tail within
-``near_radius_px`` goes into the full-resolution near kernel, the rest into a smooth
-:class:`~.convolve.FarField` applied on a decimated grid (a smoothstep blend between R/2 and R
-makes the far part smooth).
+image's pixels and tapered smoothly to zero (quintic smootherstep) between D/2 and D, D the
+frame's shorter side: light scattered further than that is not modelled. Its sum f is the
+glare energy fraction actually applied; the eye's geometric PSF keeps 1 − f, so the whole
+kernel sums to 1. The tail within ``near_radius_px`` (R) goes into the full-resolution near
+kernel, the rest into a smooth :class:`~.convolve.FarField` applied on a decimated grid (a
+smootherstep blend between R/4 and R makes the far part smooth).
 """
 
 from __future__ import annotations
@@ -155,8 +155,15 @@ class GlareModel:
 
 
 def _smoothstep(r: np.ndarray, r0: float, r1: float) -> np.ndarray:
+    """Quintic smootherstep from 0 at r0 to 1 at r1 (C2)."""
     t = np.clip((r - r0) / (r1 - r0), 0.0, 1.0)
-    return t * t * (3.0 - 2.0 * t)
+    return t * t * t * (t * (6.0 * t - 15.0) + 10.0)
+
+
+#: The near/far blend runs from BLEND_START · R to R.
+BLEND_START = 0.25
+#: The outer taper runs from OUTER_START · D to D (D = the frame's shorter side).
+OUTER_START = 0.5
 
 
 def _pixel_integrated_tail(model: GlareModel, R: int, pitch_arcmin: float, ss: int = 5,
@@ -173,7 +180,8 @@ def _pixel_integrated_tail(model: GlareModel, R: int, pitch_arcmin: float, ss: i
             dy = yy[:, None] + oy
             dx = yy[None, :] + ox
             r = np.hypot(dy, dx)
-            out += model.tail_density(r * pitch_arcmin / 60.0) * (1.0 - _smoothstep(r, R / 2, R))
+            out += model.tail_density(r * pitch_arcmin / 60.0) * (
+                1.0 - _smoothstep(r, BLEND_START * R, R))
     out *= omega / ss**2
     # central 7x7 pixels (steep or singular part): finer rule
     c = min(3, R)
@@ -183,35 +191,44 @@ def _pixel_integrated_tail(model: GlareModel, R: int, pitch_arcmin: float, ss: i
             dy = iy + off[:, None]
             dx = ix + off[None, :]
             r = np.hypot(dy, dx)
-            v = model.tail_density(r * pitch_arcmin / 60.0) * (1.0 - _smoothstep(r, R / 2, R))
+            v = model.tail_density(r * pitch_arcmin / 60.0) * (
+                1.0 - _smoothstep(r, BLEND_START * R, R))
             out[R + iy, R + ix] = v.mean() * omega
     return out
 
 
-def far_weight_fn(model: GlareModel, R: int, pitch_arcmin: float):
+def far_weight_fn(model: GlareModel, R: int, pitch_arcmin: float, outer_px: float):
+    """Far-kernel weight: tail × smoothstep(R/4 → R) × (1 − smoothstep(D/2 → D)), D = outer."""
     omega = (pitch_arcmin * ARCMIN) ** 2
 
     def weight(dy: np.ndarray, dx: np.ndarray) -> np.ndarray:
         r = np.hypot(dy, dx)
-        return model.tail_density(r * pitch_arcmin / 60.0) * _smoothstep(r, R / 2, R) * omega
+        taper = 1.0 - _smoothstep(r, OUTER_START * outer_px, outer_px)
+        return model.tail_density(r * pitch_arcmin / 60.0) * _smoothstep(r, BLEND_START * R, R) \
+            * taper * omega
 
     return weight
 
 
-def far_kernel_full(model: GlareModel, R: int, pitch_arcmin: float, H: int, W: int) -> np.ndarray:
-    """The far kernel at full resolution, (2H − 1, 2W − 1): for reference convolutions."""
-    w = far_weight_fn(model, R, pitch_arcmin)
-    dy = np.arange(-(H - 1), H, dtype=np.float64)
-    dx = np.arange(-(W - 1), W, dtype=np.float64)
-    return w(dy[:, None], dx[None, :])
+def outer_radius_px(image_shape: tuple[int, int]) -> int:
+    """The tail is tapered to zero at the frame's shorter side (in pixels)."""
+    return int(min(image_shape))
 
 
-def _far_total(model: GlareModel, R: int, pitch_arcmin: float, H: int, W: int) -> float:
-    w = far_weight_fn(model, R, pitch_arcmin)
-    dy = np.arange(0, H, dtype=np.float64)
-    dx = np.arange(0, W, dtype=np.float64)
-    q = w(dy[:, None], dx[None, :])
-    mult = np.ones_like(q) * 4.0
+def far_kernel_full(model: GlareModel, R: int, pitch_arcmin: float,
+                    image_shape: tuple[int, int]) -> np.ndarray:
+    """The far kernel at full resolution, (2D − 1)² with D the outer radius: for references."""
+    D = outer_radius_px(image_shape)
+    w = far_weight_fn(model, R, pitch_arcmin, D)
+    d = np.arange(-(D - 1), D, dtype=np.float64)
+    return w(d[:, None], d[None, :])
+
+
+def _far_total(model: GlareModel, R: int, pitch_arcmin: float, D: int) -> float:
+    w = far_weight_fn(model, R, pitch_arcmin, D)
+    d = np.arange(0, D, dtype=np.float64)
+    q = w(d[:, None], d[None, :])
+    mult = np.full_like(q, 4.0)
     mult[0, :] = 2.0
     mult[:, 0] = 2.0
     mult[0, 0] = 1.0
@@ -230,25 +247,30 @@ class GlareKernel:
 
 
 def glare_kernel(eye_psf: np.ndarray, image_shape: tuple[int, int], arcmin_per_px: float,
-                 model: GlareModel, near_radius_px: int = 96,
-                 decimate: int | None = None) -> GlareKernel:
+                 model: GlareModel, near_radius_px: int = 128,
+                 decimate: int | None = None,
+                 bright_decimate: int | None = None) -> GlareKernel:
     """Combine an eye PSF (already at the image pitch, odd-sized, sum 1) with a glare tail.
 
     Returns the full-resolution near kernel and the far field for
-    :func:`~.convolve.convolve`. The tail extends over the frame's span ``(2H−1, 2W−1)``.
+    :func:`~.convolve.convolve`. The tail is tapered to zero at the frame's shorter side.
     """
     H, W = image_shape
-    R = int(max(4, near_radius_px))
-    s = decimate if decimate is not None else max(1, R // 24)
+    D = outer_radius_px(image_shape)
+    R = int(max(4, min(near_radius_px, D // 2)))
+    def divisor(limit: int) -> int:  # the largest step <= limit dividing both sides
+        for cand in range(max(1, limit), 0, -1):
+            if H % cand == 0 and W % cand == 0:
+                return cand
+        return 1
+
+    s = divisor(R // 32) if decimate is None else int(decimate)
+    if bright_decimate is None:  # full resolution is cheap for images up to 1 Mpx
+        sb = 1 if H * W <= 2**20 else divisor(R // 64)
+    else:
+        sb = int(bright_decimate)
     tail_near = _pixel_integrated_tail(model, R, arcmin_per_px)
-    far_total = _far_total(model, R, arcmin_per_px, H, W)
-    # the near tail also only exists within the frame span
-    if 2 * H - 1 < tail_near.shape[0] or 2 * W - 1 < tail_near.shape[1]:
-        cy = min(R, H - 1)
-        cx = min(R, W - 1)
-        mask = np.zeros_like(tail_near)
-        mask[R - cy:R + cy + 1, R - cx:R + cx + 1] = 1.0
-        tail_near = tail_near * mask
+    far_total = _far_total(model, R, arcmin_per_px, D)
     near_frac = float(tail_near.sum())
     f = near_frac + far_total
     if not (0 <= f < 1):
@@ -258,6 +280,7 @@ def glare_kernel(eye_psf: np.ndarray, image_shape: tuple[int, int], arcmin_per_p
     n = 2 * R + 1
     size = (max(kh, n) | 1, max(kw, n) | 1)
     near = (1.0 - f) * pad_kernel(e, size) + pad_kernel(tail_near, size)
-    far = FarField(far_weight_fn(model, R, arcmin_per_px), s, far_total) if far_total > 0 \
+    far = FarField(far_weight_fn(model, R, arcmin_per_px, D), s, far_total, support_px=D,
+                   bright_decimate=sb) if far_total > 0 \
         else None
     return GlareKernel(near, far, f, near_frac, far_total, model.full_fraction(), R)

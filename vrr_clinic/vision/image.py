@@ -108,7 +108,8 @@ def read_exr(path: str | Path, arcmin_per_px: float | None = None) -> HDRImage:
             header = dict(f.header())
             chans = {name: np.array(ch.pixels) for name, ch in f.channels().items()}
     except Exception as exc:  # the binding raises RuntimeError (and others) on bad files
-        raise UserError(f"cannot read EXR {p}: {' '.join(str(exc).split()) or 'corrupt file'}")
+        msg = " ".join(str(exc).split()) or "corrupt file"
+        raise UserError(f"cannot read EXR {p}: {msg}") from None
     names = set(chans)
     if {"R", "G", "B"} <= names:
         data = np.stack([chans["R"], chans["G"], chans["B"]], axis=-1)

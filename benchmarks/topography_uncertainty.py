@@ -1,0 +1,165 @@
+"""Calibration and speed of the topography uncertainty (issue 6).
+
+    python benchmarks/topography_uncertainty.py [--eyes 50] [--parts coverage,spread,sharp,quality]
+        [--meridians 256] [--quality standard] [--out /tmp/topo_unc.json]
+
+* coverage: N synthetic corneas of all kinds (normal, toric, keratoconic, post-LASIK,
+  irregular) with random decentration, tilt, working-distance offset and camera-scale error
+  drawn from the prior, edge noise 0.15-0.35 px; fraction of 95 % intervals holding the truth
+  (K1, K2, K2 axis where cyl >= 0.5 D, elevation at 40 points per eye); run time, ESS.
+* spread: reported SD of K2 vs the spread of the estimate over repeated noise draws.
+* sharp: narrower intervals for a sharper image (0.1 vs 0.3 px); wider where the cornea is
+  half hidden (upper lid).
+* quality: interval accuracy against run time for the fast / standard / high presets.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import numpy as np
+
+
+def part_coverage(dev, n_eyes, meridians, quality, seed=0):
+    from vrr_clinic.topography.uncertainty_study import study_eye, synthetic_eye
+
+    rows = []
+    for i in range(n_eyes):
+        eye = synthetic_eye(i, seed=seed)
+        o = study_eye(eye, dev, quality=quality, seed=i, n_meridians=meridians)
+        o.pop("result")
+        rows.append(o)
+        print(f"[{i}] {o['kind']:<12} k1 {o['k1_in']!s:5} k2 {o['k2_in']!s:5} "
+              f"axis {o.get('axis_in')!s:5} elev {np.mean(o['elev_in']):.2f} "
+              f"sd_k2 {o['k2_sd']:.4f} ess {o['ess']:.0f} t_unc {o['seconds_uncertainty']:.1f}s",
+              flush=True)
+    k1 = np.mean([r["k1_in"] for r in rows])
+    k2 = np.mean([r["k2_in"] for r in rows])
+    ax = [r["axis_in"] for r in rows if "axis_in" in r]
+    el = np.concatenate([r["elev_in"] for r in rows])
+    t = np.array([r["seconds_uncertainty"] for r in rows])
+    summary = {"eyes": n_eyes, "quality": quality, "meridians": meridians,
+               "coverage_k1": float(k1), "coverage_k2": float(k2),
+               "coverage_axis": float(np.mean(ax)) if ax else None, "n_axis": len(ax),
+               "coverage_elevation": float(np.mean(el)), "n_elevation": int(el.size),
+               "seconds_median": float(np.median(t)), "seconds_max": float(np.max(t)),
+               "ess_min": float(min(r["ess"] for r in rows)),
+               "ess_median": float(np.median([r["ess"] for r in rows])),
+               "by_kind": {}}
+    for kind in sorted({r["kind"] for r in rows}):
+        rr = [r for r in rows if r["kind"] == kind]
+        summary["by_kind"][kind] = {
+            "n": len(rr), "k1": float(np.mean([r["k1_in"] for r in rr])),
+            "k2": float(np.mean([r["k2_in"] for r in rr])),
+            "elevation": float(np.mean(np.concatenate([r["elev_in"] for r in rr]))),
+            "k2_sd_median": float(np.median([r["k2_sd"] for r in rr]))}
+    return summary, rows
+
+
+def part_spread(dev, meridians, quality, repeats=8):
+    from vrr_clinic.topography.uncertainty_study import study_eye, synthetic_eye
+
+    out = []
+    for i in (1, 2, 0):  # toric, keratoconic, normal
+        eye = synthetic_eye(i, seed=0)
+        est, sd = [], []
+        for r in range(repeats):
+            o = study_eye(eye, dev, quality=quality, seed=r, n_meridians=meridians,
+                          noise_seed=100 + r, n_elev=5)
+            est.append(o["result"]["simk_estimate"]["k2_D"])
+            sd.append(o["k2_sd"])
+        spread = float(np.std(est, ddof=1))
+        out.append({"kind": eye.kind, "repeats": repeats, "spread_k2_D": spread,
+                    "reported_sd_k2_D": float(np.mean(sd)),
+                    "ratio": float(np.mean(sd) / spread)})
+        print(out[-1], flush=True)
+    return out
+
+
+def part_sharp(dev, meridians, quality):
+    from vrr_clinic.topography.uncertainty_study import study_eye, synthetic_eye
+
+    eye = synthetic_eye(1, seed=0)
+    res = {}
+    for s in (0.1, 0.3):
+        o = study_eye(eye, dev, quality=quality, n_meridians=meridians, sigma_px=s, n_elev=5)
+        ci = o["k2_ci"]
+        res[f"sigma_{s}"] = {"k2_ci_width_D": ci[1] - ci[0], "k2_sd_D": o["k2_sd"],
+                             "elev_sd_rms_um": o["result"]["elevation_sd_um"]["rms_8mm"]}
+    # half-hidden: an upper lid hides the cornea above y = 0.8 mm
+    from vrr_clinic.topography.reconstruct import reconstruct
+    from vrr_clinic.topography.uncertainty import analyze_uncertainty
+    from vrr_clinic.topography.uncertainty_study import eye_edges
+
+    for name, keep in (("full", None), ("lid", lambda x, y: y < 0.8)):
+        e, _ = eye_edges(eye, dev, meridians, 0, 0.25, keep)
+        rec = reconstruct(dev, e, knots_mm=(1.2, 0.6))
+        u = analyze_uncertainty(dev, e, rec, quality=quality, seed=0)
+        g = u["sd_grid_mm"]
+        sd = u["sd_um_all"]
+        iy_up = int(np.argmin(np.abs(g - 1.5)))
+        iy_dn = int(np.argmin(np.abs(g + 1.5)))
+        ix = int(np.argmin(np.abs(g - 0.0)))
+        ci = u["simk_ci95"]["k2_D"]
+        res[name] = {"sd_um_at_(0,+1.5)": float(sd[iy_up, ix]),
+                     "sd_um_at_(0,-1.5)": float(sd[iy_dn, ix]),
+                     "k2_ci_width_D": ci[1] - ci[0], "n_points": int(e.n)}
+    print(res, flush=True)
+    return res
+
+
+def part_quality(dev, meridians, n_eyes=10):
+    from vrr_clinic.topography.uncertainty_study import study_eye, synthetic_eye
+
+    table = []
+    for q in ("fast", "standard", "high"):
+        rows = []
+        for i in range(n_eyes):
+            eye = synthetic_eye(i, seed=1)
+            o = study_eye(eye, dev, quality=q, seed=i, n_meridians=meridians, n_elev=20)
+            rows.append(o)
+        table.append({
+            "quality": q, "eyes": n_eyes,
+            "coverage_k1": float(np.mean([r["k1_in"] for r in rows])),
+            "coverage_k2": float(np.mean([r["k2_in"] for r in rows])),
+            "coverage_elevation": float(np.mean(np.concatenate([r["elev_in"] for r in rows]))),
+            "k2_sd_median_D": float(np.median([r["k2_sd"] for r in rows])),
+            "ess_median": float(np.median([r["ess"] for r in rows])),
+            "seconds_median": float(np.median([r["seconds_uncertainty"] for r in rows]))})
+        print(table[-1], flush=True)
+    # interval accuracy: how far each preset's K2 interval ends are from the high preset's
+    return table
+
+
+def main(argv=None):
+    from vrr_clinic.topography.device import load_device
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--eyes", type=int, default=50)
+    ap.add_argument("--meridians", type=int, default=256)
+    ap.add_argument("--quality", default="standard")
+    ap.add_argument("--parts", default="coverage,spread,sharp,quality")
+    ap.add_argument("--out", default="/tmp/topo_unc.json")
+    a = ap.parse_args(argv)
+    dev = load_device("default")
+    out = {"machine": "2-core shared x86_64", "started": time.strftime("%H:%M:%S")}
+    parts = a.parts.split(",")
+    if "coverage" in parts:
+        out["coverage"], out["coverage_rows"] = part_coverage(dev, a.eyes, a.meridians, a.quality)
+        print(json.dumps(out["coverage"], indent=1), flush=True)
+    if "spread" in parts:
+        out["spread"] = part_spread(dev, a.meridians, a.quality)
+    if "sharp" in parts:
+        out["sharp"] = part_sharp(dev, a.meridians, a.quality)
+    if "quality" in parts:
+        out["quality"] = part_quality(dev, a.meridians)
+    with open(a.out, "w") as fh:
+        json.dump(out, fh, indent=1, default=lambda v: v.tolist() if hasattr(v, "tolist")
+                  else (bool(v) if isinstance(v, np.bool_) else float(v)))
+    print("wrote", a.out)
+
+
+if __name__ == "__main__":
+    main()

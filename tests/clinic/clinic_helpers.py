@@ -1,0 +1,49 @@
+"""Helpers of the clinic tests (imported as ``clinic_helpers``)."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[2]
+PATIENTS = REPO / "patients"
+SAMPLE_NAMES = ("demo", "normal-emmetrope", "myope-astigmatism", "hyperope",
+                "keratoconus-mild", "keratoconus-advanced", "post-lasik")
+#: quick subset for the unmarked cohort tests
+QUICK = ("demo", "normal-emmetrope", "post-lasik")
+
+
+def copy_patient(name: str, dest: Path, edit=None) -> Path:
+    """Copy a sample patient folder; ``edit(text) -> text`` rewrites its patient.toml."""
+    dst = dest / name
+    shutil.copytree(PATIENTS / name, dst)
+    if edit is not None:
+        p = dst / "patient.toml"
+        p.write_text(edit(p.read_text()))
+    return dst
+
+
+def vrr(*args, env=None, timeout=600) -> subprocess.CompletedProcess:
+    e = dict(os.environ)
+    if env:
+        e.update(env)
+    return subprocess.run([sys.executable, "-m", "vrr_clinic.cli", *map(str, args)],
+                          capture_output=True, text=True, env=e, timeout=timeout)
+
+
+def run_cli(*args) -> dict:
+    """Run a ``vrr`` command in this process (same code-version hash and JIT state as the
+    rest of the session) and return its ``--json`` object."""
+    import contextlib
+    import io
+    import json
+
+    from vrr_clinic.cli import app
+
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        app(args=[str(a) for a in args], standalone_mode=False)
+    return json.loads(buf.getvalue().strip().splitlines()[-1])

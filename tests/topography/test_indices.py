@@ -1,0 +1,80 @@
+"""Keratoconus indices on surfaces with a prescribed axial-radius field R(theta)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from vrr_clinic.topography import indices as ix
+
+
+class PrescribedAxial:
+    """Gradient chosen so that the axial radius at (r, theta) is exactly R(theta, r):
+    z' = r / sqrt(R^2 - r^2)  gives  r sqrt(1 + z'^2) / z' = R."""
+
+    def __init__(self, radius_fn):
+        self.R = radius_fn
+
+    def gradient(self, x, y):
+        x = np.asarray(x, float)
+        y = np.asarray(y, float)
+        r = np.hypot(x, y)
+        th = np.arctan2(y, x)
+        R = self.R(th, r)
+        d1 = r / np.sqrt(R * R - r * r)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return d1 * np.where(r > 0, x / r, 0), d1 * np.where(r > 0, y / r, 0)
+
+    def sag(self, x, y):  # not needed by the indices tested here
+        return np.zeros(np.broadcast(x, y).shape)
+
+
+def test_central_k_and_i_s_closed_form():
+    # power 337.5/R varies with y only through a linear term in sin(theta)
+    P0, a = 44.0, 1.2  # D; inferior steeper by 2a at sin = -1
+    s = PrescribedAxial(lambda th, r: 337.5 / (P0 - a * np.sin(th) * r / 3.0))
+    assert ix.central_k(s) == pytest.approx(P0, abs=1e-9)
+    sup = np.sin(np.deg2rad([30, 60, 90, 120, 150]))
+    expect = 2 * a * sup.mean()  # mean inferior minus mean superior at r = 3
+    assert ix.i_minus_s(s) == pytest.approx(expect, abs=1e-9)
+
+
+def test_srax_straight_and_skewed_bowtie():
+    straight = PrescribedAxial(lambda th, r: 337.5 / (44 + np.cos(2 * (th - np.deg2rad(70)))))
+    assert ix.srax(straight) == pytest.approx(0.0, abs=1.0)
+
+    def skewed(th, r):
+        # steepest superior semi-meridian at 80 deg, steepest inferior at 250 deg
+        sup = np.exp(-((np.angle(np.exp(1j * (th - np.deg2rad(80))))) ** 2) / 0.1)
+        inf = np.exp(-((np.angle(np.exp(1j * (th - np.deg2rad(250))))) ** 2) / 0.1)
+        return 337.5 / (43 + sup + 1.5 * inf)
+
+    assert ix.srax(PrescribedAxial(skewed)) == pytest.approx(10.0, abs=1.0)
+
+
+def test_kisa_formula_and_classification():
+    assert ix.kisa(48.0, 2.0, 3.0, 30.0) == pytest.approx(48 * 2 * 3 * 30 * 100 / 300)
+    assert ix.classify(43.5, 0.3, 5.0, 2.0) == "normal"
+    assert ix.classify(47.5, 0.3, 5.0, 2.0) == "suspect"
+    assert ix.classify(44.0, 1.5, 5.0, 10.0) == "suspect"
+    assert ix.classify(44.0, 0.5, 25.0, 10.0) == "suspect"
+    assert ix.classify(44.0, 0.5, 5.0, 70.0) == "suspect"
+    assert ix.classify(44.0, 2.0, 5.0, 10.0) == "keratoconus"
+    assert ix.classify(49.0, 1.5, 5.0, 10.0) == "keratoconus"
+    assert ix.classify(45.0, 1.0, 30.0, 150.0) == "keratoconus"
+
+
+def test_cone_apex_on_gaussian_bump():
+    class Cone:
+        def sag(self, x, y):
+            r2 = np.asarray(x) ** 2 + np.asarray(y) ** 2
+            c = 1 / 7.7
+            g = 0.03 * np.exp(-((x - 0.5) ** 2 + (y + 1.2) ** 2) / (2 * 0.8**2))
+            return c * r2 / (1 + np.sqrt(1 - 0.7 * c * c * r2)) - g
+
+        def gradient(self, x, y, e=1e-5):
+            return ((self.sag(x + e, y) - self.sag(x - e, y)) / (2 * e),
+                    (self.sag(x, y + e) - self.sag(x, y - e)) / (2 * e))
+
+    a = ix.cone_apex(Cone())
+    assert np.hypot(a["x_mm"] - 0.5, a["y_mm"] + 1.2) < 0.15

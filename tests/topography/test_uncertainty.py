@@ -1,0 +1,309 @@
+"""Posterior uncertainty of the corneal reconstruction (issue 6).
+
+References used: exact re-evaluation of the reflection geometry (for the linearisation), dense
+Gaussian algebra (for the marginal likelihood and the conditional draws), the maps/indices
+stage's own scalar functions (for the batched propagation), and the synthetic truth (for the
+calibration: coverage of the 95 % intervals, SD against the spread over noise draws).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import scipy.linalg as sla
+
+from vrr_clinic.errors import UserError
+from vrr_clinic.optics.surfaces import Biconic
+from vrr_clinic.topography.device import load_device
+from vrr_clinic.topography.indices import central_k, i_minus_s, srax
+from vrr_clinic.topography.maps import simk
+from vrr_clinic.topography.reconstruct import reconstruct
+from vrr_clinic.topography.reconstruct_bspline import eval_tensor
+from vrr_clinic.topography.reconstruct_forward import forward_edges, noisy_edges
+from vrr_clinic.topography.uncertainty import analyze_uncertainty, json_ready
+from vrr_clinic.topography.uncertainty_model import (
+    LinearModel,
+    _radial_px,
+    build_linear_model,
+    perturbed_device,
+    polynomial_coeffs,
+    slope_residuals,
+)
+from vrr_clinic.topography.uncertainty_propagate import DrawStack, indices_stack, simk_stack
+from vrr_clinic.topography.uncertainty_study import eye_edges, study_eye, synthetic_eye
+
+DEV = load_device("default")
+MERIDIANS = 64  # fast synthetic data for the unit tests
+
+
+@pytest.fixture(scope="module")
+def toric():
+    truth = Biconic(7.5, 7.9, -0.2, -0.2, 30.0)
+    e = noisy_edges(forward_edges(truth, DEV, n_meridians=MERIDIANS), DEV, 0.25, seed=1)
+    rec = reconstruct(DEV, e, knots_mm=(1.2, 0.6))
+    return truth, e, rec, build_linear_model(DEV, e, rec)
+
+
+def _pixel_rss(surf, dev, e, sel, h=0.05):
+    rx, ry = _radial_px(dev, e.x_px[sel], e.y_px[sel])
+    a = slope_residuals(surf, dev, e.x_px[sel] + h * rx, e.y_px[sel] + h * ry, e.ring[sel])["res"]
+    b = slope_residuals(surf, dev, e.x_px[sel] - h * rx, e.y_px[sel] - h * ry, e.ring[sel])["res"]
+    r0 = slope_residuals(surf, dev, e.x_px[sel], e.y_px[sel], e.ring[sel])["res"]
+    return float(np.sum((r0 / (np.abs(a - b) / (2 * h)) / e.sigma_px[sel]) ** 2))
+
+
+# ------------------------------------------------------------------------------------------
+# building blocks against independent references
+# ------------------------------------------------------------------------------------------
+def test_polynomial_coefficients_reproduce_monomials_exactly():
+    h, n, x0 = 0.6, 21, -6.0
+    T = polynomial_coeffs(x0, h, n, n, 3)
+    assert T.shape[1] == 10
+    rng = np.random.default_rng(0)
+    x, y = rng.uniform(-4, 4, (2, 30))
+    monos = [(a, t - a) for t in range(4) for a in range(t + 1)]
+    for k, (a, b) in enumerate(monos):
+        got = eval_tensor(T[:, k].reshape(n, n), x, y, x0, x0, h)
+        np.testing.assert_allclose(got, x**a * y**b, atol=1e-10)
+
+
+def test_geometric_jacobian_matches_exact_reevaluation(toric):
+    truth, e, rec, M = toric
+    sel = M.sel
+    base = slope_residuals(rec.surface, DEV, e.x_px[sel], e.y_px[sel], e.ring[sel])["res"]
+    for k, step in enumerate((0.05, 1e-3)):
+        args = [0.0, 0.0]
+        args[k] = step
+        ex = slope_residuals(rec.surface, perturbed_device(DEV, *args), e.x_px[sel], e.y_px[sel],
+                             e.ring[sel])["res"] - base
+        lin = M.jacobian[:, k] * step
+        # the change itself is of the order of the noise; the linearisation error < 1 % of it
+        assert np.sqrt(np.mean(ex**2)) > 0.5 * np.median(M.slope_sd)
+        assert np.sqrt(np.mean((ex - lin) ** 2)) < 0.01 * np.sqrt(np.mean(ex**2))
+
+
+def test_coefficient_design_with_height_coupling_matches_exact(toric):
+    truth, e, rec, M = toric
+    lam = M.info["log10_lambda_opt"]
+    c0 = M.conditional_mean([lam], [[0.0, 0.0]])[0]
+    c1 = M.conditional_mean([lam], [[0.05, 0.0]])[0]  # a large, structured shape change
+    sel = M.sel
+    r0 = slope_residuals(M.surface_from(c0), DEV, e.x_px[sel], e.y_px[sel], e.ring[sel])["res"]
+    r1 = slope_residuals(M.surface_from(c1), DEV, e.x_px[sel], e.y_px[sel], e.ring[sel])["res"]
+    lin = M.A @ (c1 - c0)
+    assert np.sqrt(np.mean((r1 - r0 - lin) ** 2)) < 0.01 * np.sqrt(np.mean((r1 - r0) ** 2))
+
+
+def test_profile_likelihood_matches_exact_pixel_rss(toric):
+    """Along the nearly degenerate nuisance directions the corrected linear model predicts the
+    change of the exact pixel-space misfit (surface re-solved conditionally)."""
+    truth, e, rec, M = toric
+    lam = M.info["log10_lambda_opt"]
+    c0 = M.conditional_mean([lam], [[0.0, 0.0]])[0]
+    e0 = _pixel_rss(M.surface_from(c0), DEV, e, M.sel)
+    l0 = M.data_rss(c0, [0.0, 0.0])
+    corr = np.asarray(M.info["gradient_correction"])
+    for th in ([0.02, 0.0], [-0.02, 0.0], [0.0, 3e-4]):
+        c = M.conditional_mean([lam], [th])[0]
+        exact = _pixel_rss(M.surface_from(c), perturbed_device(DEV, *th), e, M.sel) - e0
+        lin = M.data_rss(c, th) - l0 + corr @ np.asarray(th)
+        assert abs(lin - exact) < 0.5 + 0.2 * abs(exact)
+
+
+def _dense_model(seed=0, n=60, m=8, k=2):
+    rng = np.random.default_rng(seed)
+    A = rng.normal(size=(n, m))
+    J = rng.normal(size=(n, k))
+    w = rng.uniform(0.5, 2.0, n)
+    b0 = rng.normal(size=n)
+    R = rng.normal(size=(m, m))
+    P = R @ R.T + 0.1 * np.eye(m)  # full rank: a proper prior
+    G = A.T @ (w[:, None] * A)
+    ps = float(np.trace(G) / np.trace(P))
+    mu, V = sla.eigh(G, G + ps * P)
+    WJ = w[:, None] * J
+    M = LinearModel(surface=None, n_data=n, m=m, rank_p=m, V=V, mu=mu, p_scale=ps,
+                    q0=V.T @ (A.T @ (w * b0)), L=V.T @ (A.T @ WJ), btb0=float(np.sum(w * b0**2)),
+                    jwb=WJ.T @ b0, jwj=J.T @ WJ, sel=np.arange(n), slope_sd=1 / np.sqrt(w),
+                    jacobian=J, nuisance_step=np.ones(k), info={}, A=A, b0=b0, w=w)
+    return M, A, J, w, b0, P, G
+
+
+def test_log_marginal_equals_dense_gaussian_marginal():
+    from scipy.stats import multivariate_normal
+
+    M, A, J, w, b0, P, G = _dense_model()
+    vals, ref = [], []
+    for log_s, l10, th in ((0.0, 0.0, [0, 0]), (0.3, -1.0, [0.2, -0.1]), (-0.2, 1.5, [1, 0.5])):
+        s2 = np.exp(2 * log_s)
+        lam = 10**l10
+        cov = s2 * (np.diag(1 / w) + A @ np.linalg.solve(lam * P, A.T))
+        ref.append(multivariate_normal(mean=np.zeros(len(b0)), cov=cov).logpdf(
+            b0 - J @ np.asarray(th, float)))
+        vals.append(M.log_marginal([log_s], [l10], [th])[0])
+    d_ref = np.diff(ref)
+    d_val = np.diff(vals)
+    np.testing.assert_allclose(d_val, d_ref, rtol=1e-8, atol=1e-8)
+
+
+def test_conditional_draws_have_the_gaussian_posterior_moments():
+    M, A, J, w, b0, P, G = _dense_model(seed=3)
+    log_s, l10, th = 0.2, 0.3, np.array([0.5, -0.3])
+    lam = 10**l10
+    H = G + lam * P
+    mean = np.linalg.solve(H, A.T @ (w * (b0 - J @ th)))
+    cov = np.exp(2 * log_s) * np.linalg.inv(H)
+    C = M.draw_coeffs(np.full(40000, log_s), np.full(40000, l10), np.tile(th, (40000, 1)),
+                      np.random.default_rng(1))
+    np.testing.assert_allclose(M.conditional_mean([l10], [th])[0], mean, rtol=1e-9, atol=1e-12)
+    se = np.sqrt(np.diag(cov) / 40000)
+    assert np.all(np.abs(C.mean(0) - mean) < 5 * se)
+    np.testing.assert_allclose(np.cov(C.T), cov, atol=0.05 * np.max(np.abs(cov)))
+
+
+def test_batched_simk_and_indices_match_the_scalar_functions(toric):
+    truth, e, rec, M = toric
+    lam = M.info["log10_lambda_opt"]
+    C = M.draw_coeffs(np.zeros(4), np.full(4, lam), np.zeros((4, 2)), np.random.default_rng(2))
+    # exaggerate the spread so the draws differ visibly (cylinder axes, I-S)
+    c0 = rec.surface.coeffs.ravel()
+    C = c0 + 30 * (C - C.mean(0))
+    stack = DrawStack(M, C)
+    sk = simk_stack(stack)
+    ind = indices_stack(stack, sk["cyl_D"])
+    for i in range(C.shape[0]):
+        s = M.surface_from(C[i])
+        ref = simk(s)
+        assert sk["k2_D"][i] == pytest.approx(ref["k2_D"], abs=2e-4)
+        assert sk["k1_D"][i] == pytest.approx(ref["k1_D"], abs=2e-4)
+        d = abs(sk["k2_axis_deg"][i] - ref["k2_axis_deg"]) % 180
+        assert min(d, 180 - d) < 0.05
+        assert ind["central_k_D"][i] == pytest.approx(central_k(s), abs=1e-9)
+        assert ind["i_s_D"][i] == pytest.approx(i_minus_s(s), abs=1e-9)
+        assert ind["srax_deg"][i] == pytest.approx(srax(s), abs=1e-9)
+
+
+# ------------------------------------------------------------------------------------------
+# the analysis
+# ------------------------------------------------------------------------------------------
+def test_toric_intervals_hold_the_truth_and_are_reproducible(toric):
+    truth, e, rec, M = toric
+    u = analyze_uncertainty(DEV, e, rec, quality="fast", seed=4)
+    st = simk(truth)
+    ci = u["simk_ci95"]
+    assert ci["k1_D"][0] < st["k1_D"] < ci["k1_D"][1]
+    assert ci["k2_D"][0] < st["k2_D"] < ci["k2_D"][1]
+    assert ci["k2_axis_deg"][0] < 30.0 < ci["k2_axis_deg"][1]
+    assert not u["axis_suppressed"]
+    # interval width consistent with the reported SD (near-Gaussian posterior)
+    w = ci["k2_D"][1] - ci["k2_D"][0]
+    assert 3.0 < w / u["simk_sd"]["k2_D"] < 5.0
+    assert u["p_keratoconus"] == 0.0 and u["p_normal"] > 0.5
+    m = u["mcmc"]
+    assert 0.2 < m["acceptance"] < 0.8 and m["tau"] > 1 and m["ess"] > 100
+    # the noise scale is recovered (the detector reported the true 0.25 px)
+    assert u["nuisances"]["noise_scale"]["ci95"][0] < 1.05
+    assert u["nuisances"]["noise_scale"]["ci95"][1] > 0.95
+    # sd map: finite inside the measured zone, NaN outside, zero at the pinned apex
+    g, sd = u["sd_grid_mm"], u["sd_um"]
+    assert sd.shape == (g.size, g.size)
+    c = g.size // 2
+    assert sd[c, c] < 0.05 and np.isnan(sd[0, 0]) and np.nanmax(sd) < 5
+    # deterministic with a seed
+    u2 = analyze_uncertainty(DEV, e, rec, quality="fast", seed=4)
+    assert u2["simk_ci95"] == ci
+    u3 = analyze_uncertainty(DEV, e, rec, quality="fast", seed=5)
+    assert u3["simk_ci95"] != ci
+    assert u3["simk_sd"]["k2_D"] == pytest.approx(u["simk_sd"]["k2_D"], rel=0.25)
+    import json
+
+    json.dumps(json_ready(u))  # JSON-ready without the arrays
+
+
+def test_sharper_image_narrower_and_hidden_half_wider():
+    eye = synthetic_eye(1, seed=0)  # toric
+    widths = {}
+    for s in (0.1, 0.3):
+        e, _ = eye_edges(eye, DEV, MERIDIANS, 0, s)
+        u = analyze_uncertainty(DEV, e, reconstruct(DEV, e, knots_mm=(1.2, 0.6)),
+                                quality="fast", seed=0)
+        widths[s] = u["simk_ci95"]["k2_D"][1] - u["simk_ci95"]["k2_D"][0]
+    assert widths[0.1] < 0.6 * widths[0.3]
+    # an upper lid hides the cornea above y = 0.8 mm: larger SD above than below
+    e, _ = eye_edges(eye, DEV, MERIDIANS, 0, 0.25, keep=lambda x, y: y < 0.8)
+    u = analyze_uncertainty(DEV, e, reconstruct(DEV, e, knots_mm=(1.2, 0.6)), quality="fast",
+                            seed=0)
+    g, sd = u["sd_grid_mm"], u["sd_um_all"]
+    ix = int(np.argmin(np.abs(g)))
+    up, dn = int(np.argmin(np.abs(g - 1.5))), int(np.argmin(np.abs(g + 1.5)))
+    assert sd[up, ix] > 2 * sd[dn, ix]
+    assert np.isnan(u["sd_um"][up, ix])  # unmeasured there
+    e_full, _ = eye_edges(eye, DEV, MERIDIANS, 0, 0.25)
+    u_full = analyze_uncertainty(DEV, e_full, reconstruct(DEV, e_full, knots_mm=(1.2, 0.6)),
+                                 quality="fast", seed=0)
+    w_lid = u["simk_ci95"]["k2_D"][1] - u["simk_ci95"]["k2_D"][0]
+    w_full = u_full["simk_ci95"]["k2_D"][1] - u_full["simk_ci95"]["k2_D"][0]
+    assert w_lid > w_full
+
+
+def _coverage(n_eyes, meridians, quality):
+    rows = [study_eye(synthetic_eye(i, seed=11), DEV, quality=quality, seed=i,
+                      n_meridians=meridians, n_elev=25) for i in range(n_eyes)]
+    k1 = np.mean([r["k1_in"] for r in rows])
+    k2 = np.mean([r["k2_in"] for r in rows])
+    el = np.mean(np.concatenate([r["elev_in"] for r in rows]))
+    return k1, k2, el
+
+
+def test_calibration_reduced():
+    """12 synthetic corneas of all kinds with random nuisances: the 95 % intervals hold the
+    truth (binomial: at 95 % coverage, >= 10 of 12 happens with probability 0.98)."""
+    k1, k2, el = _coverage(12, MERIDIANS, "fast")
+    assert k1 >= 10 / 12 and k2 >= 10 / 12
+    assert 0.85 <= el <= 0.995
+
+
+@pytest.mark.slow
+def test_calibration_full():
+    k1, k2, el = _coverage(50, 256, "standard")
+    assert 0.88 <= k1 <= 1.0 and 0.88 <= k2 <= 1.0
+    assert 0.90 <= el <= 0.98
+
+
+@pytest.mark.slow
+def test_reported_sd_matches_spread_over_noise_draws():
+    eye = synthetic_eye(1, seed=0)
+    est, sd = [], []
+    for r in range(10):
+        e, _ = eye_edges(eye, DEV, 256, 100 + r)
+        u = analyze_uncertainty(DEV, e, reconstruct(DEV, e, knots_mm=(1.2, 0.6)), quality="fast",
+                                seed=r)
+        est.append(u["simk_estimate"]["k2_D"])
+        sd.append(u["simk_sd"]["k2_D"])
+    ratio = np.mean(sd) / np.std(est, ddof=1)
+    assert 1 / 1.5 < ratio < 1.5
+
+
+def test_bad_quality_is_a_user_error(toric):
+    truth, e, rec, M = toric
+    with pytest.raises(UserError):
+        analyze_uncertainty(DEV, e, rec, quality="ultra")
+
+
+def test_sd_png_and_npz(tmp_path, toric):
+    from vrr_clinic.topography.reconstruct import export_surface_npz
+    from vrr_clinic.topography.uncertainty import add_sd_to_npz
+    from vrr_clinic.topography.uncertainty_plot import save_sd_map_png
+
+    truth, e, rec, M = toric
+    u = analyze_uncertainty(DEV, e, rec, quality="fast", seed=0, draws=200)
+    png = tmp_path / "sd.png"
+    save_sd_map_png(png, u, title="toric")
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    npz = tmp_path / "surf.npz"
+    export_surface_npz(npz, rec.surface)
+    add_sd_to_npz(npz, u)
+    with np.load(npz) as f:
+        assert f["sd_um"].shape == f["z_mm"].shape
+        # NaN exactly where the exported surface is NaN (the measured zone)
+        assert np.array_equal(np.isnan(f["sd_um"]), np.isnan(f["z_mm"]))

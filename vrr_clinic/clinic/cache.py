@@ -1,0 +1,116 @@
+"""On-disk cache of stage results, keyed by a content hash.
+
+A key is the SHA-256 of a canonical JSON of: the stage name, the stage's code version (a
+hash of the source files the stage runs, so editing the code invalidates exactly the stages
+that use it), the parameters, and the keys / digests of the inputs. Values are pickled with
+the highest protocol and written atomically, so an interrupted run never leaves a corrupt
+entry; an unreadable entry is treated as a miss and recomputed.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import os
+import pickle
+from functools import lru_cache
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..errors import atomic_path
+
+log = logging.getLogger("vrr_clinic.clinic")
+
+__all__ = ["StageCache", "content_key", "code_version", "default_cache_dir"]
+
+
+def default_cache_dir() -> Path:
+    """``$VRR_CACHE_DIR`` or ``.vrr-cache`` in the current directory."""
+    return Path(os.environ.get("VRR_CACHE_DIR", ".vrr-cache"))
+
+
+def _canon(obj: Any) -> Any:
+    if isinstance(obj, dict):
+        return {str(k): _canon(v) for k, v in sorted(obj.items(), key=lambda kv: str(kv[0]))}
+    if isinstance(obj, (list, tuple)):
+        return [_canon(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return {"__ndarray__": hashlib.sha256(np.ascontiguousarray(obj).tobytes()).hexdigest(),
+                "shape": list(obj.shape), "dtype": str(obj.dtype)}
+    if isinstance(obj, (np.floating, float)):
+        return repr(float(obj))
+    if isinstance(obj, (np.integer,)):
+        return int(obj)
+    if obj is None or isinstance(obj, (str, int, bool)):
+        return obj
+    return repr(obj)
+
+
+def content_key(**parts: Any) -> str:
+    """SHA-256 (hex) of a canonical JSON of ``parts``."""
+    text = json.dumps(_canon(parts), sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(text.encode("utf-8")).hexdigest()
+
+
+@lru_cache(maxsize=64)
+def code_version(*modules: str) -> str:
+    """Hash of the source of the given packages/modules (``vrr_clinic.topography`` hashes every
+    ``.py`` in the package) plus the package version."""
+    import importlib.util
+
+    from .. import __version__ as ver
+
+    h = hashlib.sha256(str(ver).encode())
+    for name in modules:
+        spec = importlib.util.find_spec(name)
+        if spec is None or spec.origin is None:
+            h.update(f"{name}:missing".encode())
+            continue
+        origin = Path(spec.origin)
+        files = sorted(origin.parent.glob("*.py")) if origin.name == "__init__.py" else [origin]
+        for f in files:
+            h.update(f.name.encode())
+            h.update(f.read_bytes())
+    return h.hexdigest()[:16]
+
+
+class StageCache:
+    """Pickle store under ``root/<key[:2]>/<key>.pkl``; ``None`` root disables caching."""
+
+    def __init__(self, root: str | Path | None) -> None:
+        self.root = None if root is None else Path(root)
+        self.hits = 0
+        self.misses = 0
+
+    def _path(self, key: str) -> Path:
+        return self.root / key[:2] / f"{key}.pkl"
+
+    def get(self, key: str) -> tuple[bool, Any]:
+        if self.root is None:
+            self.misses += 1
+            return False, None
+        p = self._path(key)
+        if not p.is_file():
+            self.misses += 1
+            return False, None
+        try:
+            with open(p, "rb") as f:
+                value = pickle.load(f)
+        except Exception as exc:  # noqa: BLE001 - a damaged entry is just a miss
+            log.warning("cache entry %s unreadable (%s); recomputing", p.name, exc)
+            self.misses += 1
+            return False, None
+        self.hits += 1
+        return True, value
+
+    def put(self, key: str, value: Any) -> None:
+        if self.root is None:
+            return
+        p = self._path(key)
+        p.parent.mkdir(parents=True, exist_ok=True)
+        with atomic_path(p) as tmp:
+            with open(tmp, "wb") as f:
+                pickle.dump(value, f, protocol=pickle.HIGHEST_PROTOCOL)

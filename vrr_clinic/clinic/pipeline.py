@@ -1,0 +1,300 @@
+"""The per-patient pipeline: record -> topography -> eye -> refraction -> acuity -> vision
+-> retina -> report, each stage cached on disk by a content hash of its inputs.
+
+Only the stages the requested report sections need are run (:data:`SECTION_STAGES`); a
+cohort run without per-patient reports, for example, skips the vision images and the
+retina trace. A stage whose upstream is unavailable is skipped with that reason.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import time
+from pathlib import Path
+from typing import Any
+
+from ..errors import UserError
+from . import stages as S
+from .cache import StageCache, code_version, content_key, default_cache_dir
+from .record import PatientRecord, load_patient
+
+log = logging.getLogger("vrr_clinic.clinic")
+
+__all__ = ["run_patient", "SECTIONS", "SECTION_STAGES", "STAGE_ORDER", "setup_logging"]
+
+STAGE_ORDER = ("topography", "eye", "refraction", "acuity", "vision", "retina", "report")
+SECTIONS = ("summary", "topography", "optics", "vision", "retina", "methods")
+SECTION_STAGES: dict[str, tuple[str, ...]] = {
+    "summary": ("topography", "eye", "refraction", "acuity"),
+    "topography": ("topography",),
+    "optics": ("topography", "eye", "refraction"),
+    "vision": ("topography", "eye", "refraction", "acuity", "vision"),
+    "retina": ("topography", "eye", "refraction", "retina"),
+    "methods": (),
+}
+#: what a cohort run computes when no per-patient report is written
+COHORT_STAGES = ("topography", "eye", "refraction", "acuity")
+
+
+def setup_logging(log_file: str | Path | None) -> Path | None:
+    """Send the clinic's log records to ``log_file`` (default ``$VRR_LOG_FILE`` or
+    ``<cache>/logs/vrr-clinic.log``). Logs carry identifiers, stage names, timings and
+    errors only - no clinical values."""
+    path = Path(log_file) if log_file else Path(
+        os.environ.get("VRR_LOG_FILE", default_cache_dir() / "logs" / "vrr-clinic.log"))
+    path.parent.mkdir(parents=True, exist_ok=True)
+    for h in list(log.handlers):
+        if isinstance(h, logging.FileHandler) and Path(h.baseFilename) == path.resolve():
+            return path
+    h = logging.FileHandler(path, encoding="utf-8")
+    h.setFormatter(logging.Formatter("%(asctime)s %(process)d %(levelname)s %(message)s"))
+    log.addHandler(h)
+    log.setLevel(logging.INFO)
+    log.propagate = False
+    return path
+
+
+def needed_stages(sections, report: bool) -> list[str]:
+    need: set[str] = set()
+    for s in sections:
+        need.update(SECTION_STAGES[s])
+    out = [s for s in STAGE_ORDER if s in need]
+    if report:
+        out.append("report")
+    return out
+
+
+class _Runner:
+    def __init__(self, cache: StageCache, knobs: dict, progress=None) -> None:
+        self.cache = cache
+        self.knobs = knobs
+        self.progress = progress
+        self.stages: dict[str, dict] = {}
+        self.keys: dict[str, str] = {}
+
+    def run(self, name: str, inputs: dict, fn, *args) -> dict:
+        knobs = {k: self.knobs[k] for k in S.STAGE_KNOBS.get(name, ())}
+        key = content_key(stage=name, code=code_version(*S.STAGE_MODULES.get(name, ()),
+                                                        "vrr_clinic.clinic.stages"),
+                          knobs=knobs, inputs=inputs)
+        self.keys[name] = key
+        t0 = time.perf_counter()
+        hit, val = self.cache.get(key)
+        if not hit:
+            try:
+                val = fn(*args)
+            except UserError:
+                raise
+            except Exception as exc:  # noqa: BLE001 - a broken stage must not stop the rest
+                log.exception("stage %s failed", name)
+                val = {"status": "failed", "error": f"{type(exc).__name__}: "
+                       f"{' '.join(str(exc).split())}"[:500]}
+            if val.get("status") in ("ok", "unavailable"):
+                self.cache.put(key, val)
+        dt = time.perf_counter() - t0
+        st = {"status": val.get("status", "ok"), "seconds": round(dt, 3), "cached": bool(hit)}
+        if "reason" in val:
+            st["reason"] = val["reason"]
+        if "error" in val:
+            st["error"] = val["error"]
+        self.stages[name] = st
+        log.info("stage %s %s in %.2fs%s", name, st["status"], dt, " (cached)" if hit else "")
+        return val
+
+    def skip(self, name: str, reason: str) -> dict:
+        self.stages[name] = {"status": "skipped", "seconds": 0.0, "cached": False,
+                             "reason": reason}
+        return {"status": "skipped", "reason": reason}
+
+
+def _acuity_value(acu: dict | None, label: str):
+    if not S.is_ok(acu):
+        return None
+    v = acu.get(label)
+    if isinstance(v, dict) and "logmar" in v:
+        return S.finite_or_none(v["logmar"])
+    return None
+
+
+def run_patient(folder: str | Path, *, output: str | Path | None = None,
+                quality: str = "standard", cache_dir: str | Path | None = "default",
+                sections=None, progress: bool = True, log_file=None,
+                stages_wanted=None) -> dict[str, Any]:
+    """Run one patient; returns the JSON summary (see ``vrr patient run``).
+
+    ``output``: the PDF to write (None: no report; only the stages the summary needs run).
+    ``cache_dir``: the stage cache (``"default"``: :func:`default_cache_dir`; None: off).
+    ``sections``: report sections (default: all). ``stages_wanted`` overrides the stage set.
+    """
+    t0 = time.perf_counter()
+    setup_logging(log_file)
+    knobs = S.quality_knobs(quality)
+    rec: PatientRecord = load_patient(folder)
+    log.info("patient %s: run, quality %s", rec.patient_id, quality)
+    sections = tuple(SECTIONS if sections is None else sections)
+    bad = [s for s in sections if s not in SECTIONS]
+    if bad:
+        raise UserError(f"unknown report section(s) {', '.join(bad)}; known: "
+                        f"{', '.join(SECTIONS)}")
+    if stages_wanted is not None:
+        want = [s for s in STAGE_ORDER if s in set(stages_wanted)]
+    elif output is not None:
+        want = needed_stages(sections, True)
+    else:
+        want = list(COHORT_STAGES)
+    cache = StageCache(default_cache_dir() if cache_dir == "default" else cache_dir)
+    prog = _progress(progress, len(want))
+    R = _Runner(cache, knobs)
+    res: dict[str, Any] = {}
+    try:
+        with prog as bar:
+            task = bar.add_task(f"{rec.patient_id}", total=len(want)) if bar else None
+
+            def step(name: str) -> None:
+                if bar:
+                    bar.update(task, description=f"{rec.patient_id}: {name}")
+
+            def done() -> None:
+                if bar:
+                    bar.advance(task)
+
+            # topography: the image / export bytes + device
+            step("topography")
+            topo = R.run("topography", {"data": rec.input_digest(), "kind": rec.topo_kind,
+                                        "format": rec.topo_format, "device": rec.device},
+                         S.stage_topography, rec.topo_kind, rec.topo_file, rec.topo_format,
+                         rec.device, knobs)
+            if topo.get("status") != "ok":
+                raise UserError(f"{rec.patient_id}: topography failed: "
+                                f"{topo.get('error') or topo.get('reason')}")
+            res["topography"] = topo
+            done()
+            eye = refr = None
+            if "eye" in want:
+                step("eye")
+                eye = R.run("eye", {"topography": R.keys["topography"], "model": rec.eye_model,
+                                    "pupil": rec.pupil_photopic_mm,
+                                    "axial_length": rec.axial_length_mm,
+                                    "manifest": rec.manifest},
+                            S.stage_eye, topo["surface"], rec.eye_model, rec.pupil_photopic_mm,
+                            rec.axial_length_mm, rec.manifest)
+                res["eye"] = eye
+                done()
+            E = eye["eye"] if S.is_ok(eye) else None
+            if "refraction" in want:
+                step("refraction")
+                if E is None:
+                    refr = R.skip("refraction", "no eye model")
+                else:
+                    refr = R.run("refraction", {"eye": R.keys["eye"],
+                                                "pupil": rec.pupil_photopic_mm},
+                                 S.stage_refraction, E, rec.pupil_photopic_mm, knobs)
+                res["refraction"] = refr
+                done()
+            rx = refr["rx_rounded"] if S.is_ok(refr) else None
+            rx_key = R.keys.get("refraction") if rx is not None else None
+            psfs = S.psfs_from_refraction(refr)  # photopic PSFs, reused by acuity and vision
+            if "acuity" in want:
+                step("acuity")
+                acu = R.skip("acuity", "no eye model") if E is None else R.run(
+                    "acuity", {"eye": R.keys["eye"], "rx": rx_key,
+                               "pupil": rec.pupil_photopic_mm},
+                    S.stage_acuity, E, rx, rec.pupil_photopic_mm, knobs, psfs)
+                res["acuity"] = acu
+                done()
+            if "vision" in want:
+                step("vision")
+                vis = R.skip("vision", "no eye model") if E is None else R.run(
+                    "vision", {"eye": R.keys["eye"], "rx": rx_key,
+                               "pupils": [rec.pupil_photopic_mm, rec.pupil_mesopic_mm],
+                               "age": rec.age_years},
+                    S.stage_vision, E, rx, rec.pupil_photopic_mm, rec.pupil_mesopic_mm,
+                    rec.age_years, knobs, psfs)
+                res["vision"] = vis
+                done()
+            if "retina" in want:
+                step("retina")
+                summ = topo["summary"]
+                ret = R.skip("retina", "no eye model") if E is None else R.run(
+                    "retina", {"eye": R.keys["eye"], "rx": rx_key,
+                               "conic": [summ.get("apex_radius_mm"),
+                                         summ.get("asphericity_Q")]},
+                    S.stage_retina, E, rx, summ.get("apex_radius_mm"),
+                    summ.get("asphericity_Q"), knobs)
+                res["retina"] = ret
+                done()
+            report_path = None
+            if "report" in want and output is not None:
+                step("report")
+                from .report import write_patient_report
+
+                tr = time.perf_counter()
+                report_path = write_patient_report(output, rec, res, R.stages, quality,
+                                                   sections, knobs)
+                R.stages["report"] = {"status": "ok", "seconds": round(
+                    time.perf_counter() - tr, 3), "cached": False}
+                done()
+    except BaseException:
+        log.error("patient %s: run failed", rec.patient_id)
+        raise
+    out = summarize(rec, res, R.stages, quality, report_path, time.perf_counter() - t0)
+    out["cache"] = {"hits": cache.hits, "misses": cache.misses,
+                    "dir": None if cache.root is None else str(cache.root)}
+    log.info("patient %s: done in %.2fs", rec.patient_id, out["seconds"])
+    return out
+
+
+def summarize(rec: PatientRecord, res: dict, stages: dict, quality: str, report_path,
+              seconds: float) -> dict:
+    topo = res.get("topography", {})
+    summ = topo.get("summary", {})
+    refr = res.get("refraction")
+    acu = res.get("acuity")
+    out = {
+        "patient_id": rec.patient_id,
+        "report": None if report_path is None else str(report_path),
+        "seconds": round(seconds, 3),
+        "quality": quality,
+        "stages": stages,
+        "prescription": refr["prescription"] if S.is_ok(refr) else None,
+        "prescription_exact": refr["prescription_exact"] if S.is_ok(refr) else None,
+        "simk": summ.get("simk"),
+        "apex_radius_mm": summ.get("apex_radius_mm"),
+        "asphericity_Q": summ.get("asphericity_Q"),
+        "indices": summ.get("indices"),
+        "classification": summ.get("classification"),
+        "strehl_uncorrected": refr.get("strehl_uncorrected") if S.is_ok(refr) else None,
+        "strehl_corrected": refr.get("strehl_rounded") if S.is_ok(refr) else None,
+        "acuity_uncorrected": _acuity_value(acu, "uncorrected"),
+        "acuity_corrected": _acuity_value(acu, "corrected"),
+    }
+    eye = res.get("eye")
+    if S.is_ok(eye):
+        out["axial_length_mm"] = eye["axial_length_mm"]
+        out["axial_length_source"] = eye["axial_length_source"]
+    unc = topo.get("uncertainty")
+    if S.is_ok(unc):
+        out["simk_ci95"] = unc.get("simk_ci95")
+        out["p_keratoconus"] = unc.get("p_keratoconus")
+    return out
+
+
+class _NullProgress:
+    def __enter__(self):
+        return None
+
+    def __exit__(self, *a):
+        return False
+
+
+def _progress(enabled: bool, n: int):
+    if not enabled:
+        return _NullProgress()
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from ..cliutil import console
+
+    return Progress(TextColumn("{task.description}"), BarColumn(),
+                    TextColumn("{task.completed}/{task.total}"), TimeElapsedColumn(),
+                    console=console, transient=False)

@@ -1,0 +1,506 @@
+"""Thin adapters from the clinic pipeline to the other stages' public APIs.
+
+Every ``stage_*`` function is pure: plain inputs (a record's fields, upstream results,
+quality knobs) in, a dict out; no files are written and nothing global changes. The
+pipeline (:mod:`.pipeline`) caches their results by a content hash. A stage whose API is
+missing or cannot handle the input returns ``{"status": "unavailable", "reason": ...}``;
+no numbers are ever invented for it.
+
+Quality presets (``--quality``) set every stage's knob at once (:data:`QUALITY`).
+"""
+
+from __future__ import annotations
+
+import importlib
+import importlib.util
+import logging
+import math
+import time
+
+import numpy as np
+
+from ..errors import UserError
+
+log = logging.getLogger("vrr_clinic.clinic")
+
+__all__ = ["QUALITY", "STAGE_MODULES", "stage_topography", "stage_eye", "stage_refraction",
+           "stage_acuity", "stage_vision", "stage_retina", "unavailable", "quality_knobs"]
+
+#: Every stage's quality knob, per preset.
+QUALITY: dict[str, dict] = {
+    "draft": {
+        "topo_knots_mm": (1.2, 0.6), "topo_meridians": 128, "map_step_mm": 0.1,
+        "uncertainty_seconds": 3.0, "uncertainty_quality": "fast",
+        "refract_stages": ((1024, 4.0), (4096, 2.0), (16384, 1.0)),
+        "refract_global_evals": 60, "refract_local_evals": 40, "refract_report_rays": 50_000,
+        "tf_rays": 8192, "tf_step_D": 0.1, "psf_rays": 50_000,
+        "acuity_trials": 1000, "chart_arcmin_per_px": 0.5,
+        "night_size_px": (640, 320), "night_fov_deg": 40.0,
+        "retina_size_px": 96, "retina_spp": 4, "fig_dpi": 150,
+    },
+    "standard": {
+        "topo_knots_mm": (1.2, 0.6, 0.4), "topo_meridians": 256, "map_step_mm": 0.05,
+        "uncertainty_seconds": 20.0, "uncertainty_quality": "standard",
+        "refract_stages": ((2048, 4.0), (8192, 2.0), (32768, 1.0)),
+        "refract_global_evals": 150, "refract_local_evals": 80, "refract_report_rays": 200_000,
+        "tf_rays": 32768, "tf_step_D": 0.05, "psf_rays": 200_000,
+        "acuity_trials": 4000, "chart_arcmin_per_px": 0.25,
+        "night_size_px": (1280, 640), "night_fov_deg": 40.0,
+        "retina_size_px": 192, "retina_spp": 16, "fig_dpi": 300,
+    },
+    "high": {
+        "topo_knots_mm": (1.2, 0.6, 0.4, 0.3), "topo_meridians": 360, "map_step_mm": 0.04,
+        "uncertainty_seconds": 60.0, "uncertainty_quality": "high",
+        "refract_stages": ((4096, 4.0), (16384, 2.0), (65536, 1.0)),
+        "refract_global_evals": 250, "refract_local_evals": 120,
+        "refract_report_rays": 1_000_000,
+        "tf_rays": 65536, "tf_step_D": 0.05, "psf_rays": 1_000_000,
+        "acuity_trials": 8000, "chart_arcmin_per_px": 0.2,
+        "night_size_px": (2048, 1024), "night_fov_deg": 40.0,
+        "retina_size_px": 320, "retina_spp": 32, "fig_dpi": 300,
+    },
+}
+
+#: Packages whose source code each stage runs (their hash goes into the cache key).
+STAGE_MODULES: dict[str, tuple[str, ...]] = {
+    "topography": ("vrr_clinic.topography", "vrr_clinic.optics"),
+    "eye": ("vrr_clinic.optics",),
+    "refraction": ("vrr_clinic.optics",),
+    "acuity": ("vrr_clinic.optics", "vrr_clinic.vision"),
+    "vision": ("vrr_clinic.optics", "vrr_clinic.vision"),
+    "retina": ("vrr_clinic.optics", "vrr_clinic.render"),
+}
+
+#: Which knobs each stage reads (so a change in one knob re-runs only its stage).
+STAGE_KNOBS: dict[str, tuple[str, ...]] = {
+    "topography": ("topo_knots_mm", "topo_meridians", "map_step_mm", "uncertainty_seconds",
+                   "uncertainty_quality"),
+    "eye": (),
+    "refraction": ("refract_stages", "refract_global_evals", "refract_local_evals",
+                   "refract_report_rays", "tf_rays", "tf_step_D", "psf_rays"),
+    "acuity": ("psf_rays", "acuity_trials"),
+    "vision": ("psf_rays", "chart_arcmin_per_px", "night_size_px", "night_fov_deg"),
+    "retina": ("retina_size_px", "retina_spp"),
+}
+
+WAVELENGTH_NM = 555.0
+
+
+def quality_knobs(quality: str) -> dict:
+    if quality not in QUALITY:
+        raise UserError(f"--quality must be one of {', '.join(QUALITY)}, got {quality!r}")
+    return dict(QUALITY[quality])
+
+
+def unavailable(reason: str) -> dict:
+    return {"status": "unavailable", "reason": " ".join(str(reason).split())}
+
+
+def _has_module(name: str) -> bool:
+    try:
+        return importlib.util.find_spec(name) is not None
+    except (ImportError, ValueError):
+        return False
+
+
+# =============================================================================== topography
+def _maps_arrays(surface, step_mm: float) -> dict:
+    from ..topography.maps import compute_maps
+
+    m = compute_maps(surface, half_width_mm=5.0, step_mm=step_mm)
+    X, Y = np.meshgrid(m.x_mm, m.y_mm)
+    try:
+        from ..topography.reconstruct import inside_zone
+
+        inside = inside_zone(surface, X, Y)
+    except (ImportError, AttributeError, TypeError, ValueError):
+        inside = np.isfinite(m.sag_mm)
+    out = {"x_mm": m.x_mm, "y_mm": m.y_mm, "bfs_radius_mm": float(m.bfs_radius_mm),
+           "bfs_zone_mm": float(m.bfs_zone_mm)}
+    for k in ("sag_mm", "axial_D", "tangential_D", "refractive_D", "elevation_um"):
+        a = np.array(getattr(m, k), dtype=np.float32)
+        a[~inside] = np.nan
+        out[k] = a
+    return out
+
+
+def _uncertainty_api():
+    """``analyze_uncertainty(device, edges, recon, ...)`` of issue 6, or a reason why not."""
+    name = "vrr_clinic.topography.uncertainty"
+    if not _has_module(name):
+        return None, ("the uncertainty stage (issue 6, vrr_clinic.topography.uncertainty) is "
+                      "not part of this build")
+    fn = getattr(importlib.import_module(name), "analyze_uncertainty", None)
+    if fn is None:
+        return None, f"{name} exposes no analyze_uncertainty()"
+    return fn, None
+
+
+def _analyze_with_recon(image_path: str, device: str, knots_mm, n_meridians: int):
+    """The same steps as ``topography.analysis_commands.analyze_image`` (detection ->
+    reconstruction -> summary), keeping the device, edges and reconstruction that the
+    uncertainty stage needs (``analyze_image`` returns only the surface)."""
+    from ..topography.analysis_commands import _result_keys
+    from ..topography.device import load_device
+    from ..topography.indices import summarize
+    from ..topography.reconstruct import EdgeData, reconstruct
+    from ..topography.rings import detect_rings, load_image
+
+    t0 = time.perf_counter()
+    dev = load_device(device)
+    img = load_image(image_path)
+    if img.shape[1] != dev.camera.width_px:
+        dev = dev.scaled(img.shape[1], img.shape[0])
+    det = detect_rings(img, dev, n_meridians=n_meridians)
+    f = det.found
+    if f.sum() < 50:
+        raise UserError(f"only {int(f.sum())} ring-edge points found; not a usable Placido "
+                        "image")
+    edges = EdgeData(det.x_px[f], det.y_px[f], np.nonzero(f)[0], det.sigma_px[f])
+    rec = reconstruct(dev, edges, knots_mm=tuple(knots_mm))
+    out = _result_keys(summarize(rec.surface), rec.info.get("fit_rms_um"), det.rings_detected,
+                       time.perf_counter() - t0, method="spline", points=int(f.sum()))
+    return out, rec, dev, edges
+
+
+def stage_topography(topo_kind: str, topo_file: str, topo_format: str, device: str,
+                     knobs: dict) -> dict:
+    """Placido image (or export) -> surface, Sim-K, indices, classification, maps, and the
+    95 % intervals when the uncertainty stage exists."""
+    t0 = time.perf_counter()
+    unc = unavailable("uncertainty is computed from Placido images only")
+    if topo_kind == "export":
+        if topo_format != "cso":
+            raise UserError(f"unsupported topographer export format {topo_format!r}")
+        from ..topography.cso import import_cso
+
+        summary, surface = import_cso(topo_file)
+    else:
+        fn, why = _uncertainty_api()
+        if fn is None:
+            from ..topography.analysis_commands import analyze_image
+
+            summary, surface, _det = analyze_image(topo_file, device,
+                                                   knots_mm=tuple(knobs["topo_knots_mm"]),
+                                                   n_meridians=int(knobs["topo_meridians"]))
+            unc = unavailable(why)
+        else:
+            summary, rec, dev, edges = _analyze_with_recon(
+                topo_file, device, knobs["topo_knots_mm"], int(knobs["topo_meridians"]))
+            surface = rec.surface
+            try:
+                u = fn(dev, edges, rec, quality=knobs["uncertainty_quality"], seed=0,
+                       time_budget_s=float(knobs["uncertainty_seconds"]))
+                keep = ("simk_ci95", "simk_sd", "simk_median", "p_keratoconus", "p_suspect",
+                        "p_normal", "axis_suppressed", "indices_ci95", "apex_radius_mm",
+                        "asphericity_Q")
+                unc = {k: u[k] for k in keep if k in u}
+                unc["mcmc"] = {k: u["mcmc"][k] for k in ("ess", "tau", "acceptance", "seconds")
+                               if k in u.get("mcmc", {})}
+                unc["status"] = "ok"
+            except (TypeError, KeyError, AttributeError) as exc:
+                unc = unavailable(f"uncertainty stage: unexpected interface ({exc})")
+    keys = ("simk", "simk_5mm", "simk_7mm", "apex_radius_mm", "asphericity_Q", "indices",
+            "classification", "fit_rms_um", "rings_detected", "points", "method")
+    summ = {k: summary[k] for k in keys if k in summary}
+    maps = _maps_arrays(surface, float(knobs["map_step_mm"]))
+    return {"status": "ok", "summary": summ, "surface": surface, "maps": maps,
+            "uncertainty": unc, "seconds": time.perf_counter() - t0}
+
+
+# ====================================================================================== eye
+def _optics_surface(surface):
+    to = getattr(surface, "to_optics", None)
+    return to() if callable(to) else surface
+
+
+def _mean_refraction_D(eye) -> float:
+    info = eye.info(WAVELENGTH_NM)
+    return float(info["refraction_D"])
+
+
+def estimate_axial_length(eye, target_M_D: float, vertex_mm: float = 12.0) -> float:
+    """Axial length (mm) at which the eye's paraxial mean refraction at the corneal vertex
+    equals the spectacle refraction ``target_M_D`` (vertex-transferred), by the secant
+    method on the vitreous depth."""
+    from ..optics.correction import vertex_transfer_D
+
+    target = vertex_transfer_D(target_M_D, vertex_mm) if target_M_D else 0.0
+    L0 = eye.axial_length_mm
+    f0 = _mean_refraction_D(eye) - target
+    L1 = L0 - f0 / 2.7  # about 2.7 D per mm of axial length
+    for _ in range(12):
+        f1 = _mean_refraction_D(eye.with_axial_length(L1)) - target
+        if abs(f1) < 1e-4 or f1 == f0:
+            break
+        L0, L1, f0 = L1, L1 - f1 * (L1 - L0) / (f1 - f0), f1
+        L1 = min(max(L1, 18.0), 35.0)
+    return float(L1)
+
+
+def stage_eye(surface, eye_model: str, pupil_mm: float, axial_length_mm: float | None,
+              manifest: tuple[float, float, float] | None) -> dict:
+    """The measured cornea inside the schematic eye; axial length from the record, else
+    estimated from the manifest refraction, else the model's own."""
+    from ..optics.eyes import load_eye
+
+    t0 = time.perf_counter()
+    base = load_eye(eye_model, pupil_mm=float(pupil_mm))
+    surf = _optics_surface(surface)
+    sd = base.interfaces[0].semi_diameter_mm
+    dom = getattr(surf, "domain_mm", None)
+    if callable(dom):  # keep the cornea's aperture inside the measured (spline) domain
+        x0, x1, y0, y1 = dom()
+        sd = min(sd, 0.98 * min(-x0, x1, -y0, y1))
+    eye = base.with_cornea(surf, semi_diameter_mm=sd)
+    if axial_length_mm is not None:
+        al, src = float(axial_length_mm), "biometry (record)"
+    elif manifest is not None:
+        m = manifest[0] + 0.5 * manifest[1]
+        al = estimate_axial_length(eye, m)
+        src = f"estimated from the manifest refraction (M = {m:+.2f} D)"
+    else:
+        al, src = base.axial_length_mm, f"assumed ({eye_model} model default)"
+    eye = eye.with_axial_length(al)
+    info = eye.info(WAVELENGTH_NM)
+    par = {"refraction_D": float(info["refraction_D"]), "power_D": float(info["power_D"])}
+    if "refraction_meridians" in info:
+        par["meridians"] = {k: float(v) for k, v in info["refraction_meridians"].items()}
+    return {"status": "ok", "eye": eye, "axial_length_mm": al, "axial_length_source": src,
+            "model": eye_model, "paraxial": par, "seconds": time.perf_counter() - t0}
+
+
+# =============================================================================== refraction
+def _psf_summary(r) -> dict:
+    return {"psf": np.asarray(r.psf, dtype=np.float32), "arcmin_per_px": float(r.arcmin_per_px),
+            "geometric_strehl": float(r.geometric_strehl), "bin_arcmin": float(r.bin_arcmin),
+            "rms_spot_arcmin": float(r.rms_spot_arcmin), "ee50_arcmin": float(r.ee50_arcmin),
+            "error_estimate": float(r.error_estimate), "rays": int(r.rays_traced)}
+
+
+def stage_refraction(eye, pupil_mm: float, knobs: dict) -> dict:
+    """Correction search (issue 3), PSF and Strehl before / after, through-focus curve."""
+    if not _has_module("vrr_clinic.optics.refract"):
+        return unavailable("the correction search (issue 3, vrr_clinic.optics.refract) is "
+                           "not part of this build")
+    from ..optics.correction import Correction
+    from ..optics.psf import geometric_psf
+    from ..optics.refract import refract, through_focus
+
+    t0 = time.perf_counter()
+    e = eye.with_pupil(float(pupil_mm))
+    r = refract(e, wavelength_nm=WAVELENGTH_NM, stages=tuple(knobs["refract_stages"]),
+                global_evals=int(knobs["refract_global_evals"]),
+                local_evals=int(knobs["refract_local_evals"]),
+                report_rays=int(knobs["refract_report_rays"]))
+    tf = through_focus(e, r.rx, wavelength_nm=WAVELENGTH_NM, rays=int(knobs["tf_rays"]),
+                       step_D=float(knobs["tf_step_D"]))
+    n = int(knobs["psf_rays"])
+    before = geometric_psf(e, wavelength_nm=WAVELENGTH_NM, rays=n)
+    after = geometric_psf(e, wavelength_nm=WAVELENGTH_NM, rays=n,
+                          correction=Correction(r.rx_rounded))
+    s = r.summary()
+    return {"status": "ok", "rx": r.rx, "rx_rounded": r.rx_rounded,
+            "prescription": {"sphere_D": r.rx_rounded.sphere_D,
+                             "cylinder_D": r.rx_rounded.cylinder_D,
+                             "axis_deg": r.rx_rounded.axis_deg, "text": str(r.rx_rounded)},
+            "prescription_exact": {"sphere_D": r.rx.sphere_D, "cylinder_D": r.rx.cylinder_D,
+                                   "axis_deg": r.rx.axis_deg, "M_D": r.M_D, "J0_D": r.J0_D,
+                                   "J45_D": r.J45_D},
+            "strehl_uncorrected": s["strehl_uncorrected"],
+            "strehl_corrected": s["strehl_corrected"],
+            "strehl_rounded": s["rounded"]["strehl"], "evaluations": s["evaluations"],
+            "bin_arcmin": s["bin_arcmin"], "pupil_mm": float(pupil_mm),
+            "through_focus": tf, "psf_before": _psf_summary(before),
+            "psf_after": _psf_summary(after), "seconds": time.perf_counter() - t0}
+
+
+# ================================================================================== vision
+def _eye_psf(eye, pupil_mm: float, rx, rays: int, label: str):
+    from ..optics.correction import Correction
+    from ..optics.psf import geometric_psf
+    from ..vision.psfs import EyePSF
+
+    r = geometric_psf(eye.with_pupil(float(pupil_mm)), wavelength_nm=WAVELENGTH_NM,
+                      rays=int(rays), correction=None if rx is None else Correction(rx))
+    k = np.asarray(r.psf, dtype=np.float64)
+    if k.shape[0] % 2 == 0:  # the vision stage wants the centre at S // 2 of an odd grid
+        k = np.pad(k, ((0, 1), (0, 1)))
+    return EyePSF(k / k.sum(), float(r.arcmin_per_px), None, f"patient:{label}", r.seconds,
+                  {"geometric_strehl": r.geometric_strehl, "pupil_mm": pupil_mm})
+
+
+def psfs_from_refraction(refr: dict | None) -> dict:
+    """The photopic PSFs the refraction stage already traced (same eye, pupil, wavelength
+    and ray count), as vision-stage EyePSFs: {"uncorrected": ..., "corrected": ...}."""
+    if not is_ok(refr):
+        return {}
+    from ..vision.psfs import EyePSF
+
+    out = {}
+    for label, key in (("uncorrected", "psf_before"), ("corrected", "psf_after")):
+        d = refr[key]
+        k = np.asarray(d["psf"], dtype=np.float64)
+        if k.shape[0] % 2 == 0:
+            k = np.pad(k, ((0, 1), (0, 1)))
+        out[label] = EyePSF(k / k.sum(), float(d["arcmin_per_px"]), None, f"patient:{label}",
+                            0.0, {"geometric_strehl": d["geometric_strehl"]})
+    return out
+
+
+def stage_acuity(eye, rx, pupil_mm: float, knobs: dict, psfs: dict | None = None) -> dict:
+    """Predicted acuity (issue 7 ideal observer) uncorrected and with ``rx`` (or only
+    uncorrected when there is no prescription). ``psfs``: PSFs already traced for this eye
+    at ``pupil_mm`` (:func:`psfs_from_refraction`), else they are traced here."""
+    if not _has_module("vrr_clinic.vision.acuity"):
+        return unavailable("predicted acuity (issue 7, vrr_clinic.vision.acuity) is not "
+                           "part of this build")
+    from ..vision.acuity import predict_acuity
+
+    t0 = time.perf_counter()
+    out = {"status": "ok", "pupil_mm": float(pupil_mm)}
+    for label, corr in (("uncorrected", None), ("corrected", rx)):
+        if label == "corrected" and corr is None:
+            out[label] = unavailable("no prescription (the refraction stage did not run)")
+            continue
+        p = (psfs or {}).get(label) or _eye_psf(eye, pupil_mm, corr, knobs["psf_rays"], label)
+        a = predict_acuity(p, pupil_mm=float(pupil_mm), wavelength_nm=WAVELENGTH_NM,
+                           trials=int(knobs["acuity_trials"]))
+        out[label] = {"logmar": a["logmar"], "snellen": a["snellen"],
+                      "line_logmar": a["line_logmar"], "line_snellen": a["line_snellen"],
+                      "letters_read": a["letters_read"]}
+    out["seconds"] = time.perf_counter() - t0
+    return out
+
+
+def stage_vision(eye, rx, pupil_photopic_mm: float, pupil_mesopic_mm: float,
+                 age_years: float, knobs: dict, psfs: dict | None = None) -> dict:
+    """What the patient sees: Snellen chart (photopic pupil) and the night road (mesopic
+    pupil, CIE 146 glare for the patient's age), uncorrected and corrected, tone-mapped to
+    8-bit sRGB for the report."""
+    if not _has_module("vrr_clinic.vision.simulate"):
+        return unavailable("vision simulation (issue 7, vrr_clinic.vision.simulate) is not "
+                           "part of this build")
+    from ..vision.charts import ChartSpec, render_chart
+    from ..vision.glare import GlareModel
+    from ..vision.scene import night_driving
+    from ..vision.simulate import simulate
+    from ..vision.tonemap import tonemap
+
+    t0 = time.perf_counter()
+    age = float(min(max(age_years, 1.0), 100.0))
+    glare = GlareModel("cie", age, 0.5)
+    chart = render_chart(ChartSpec.load("snellen"),
+                         arcmin_per_px=float(knobs["chart_arcmin_per_px"])).image
+    w, h = knobs["night_size_px"]
+    night = night_driving(int(w), int(h), float(knobs["night_fov_deg"]))
+    la_chart = float(np.median(chart.luminance()))
+    out = {"status": "ok", "chart_arcmin_per_px": chart.arcmin_per_px,
+           "night_arcmin_per_px": night.arcmin_per_px, "glare": f"CIE 146, age {age:g}",
+           "images": {}, "info": {}}
+    out["images"]["chart_original"] = tonemap(chart, la_chart)
+    out["images"]["night_original"] = tonemap(night)
+    for label, corr in (("uncorrected", None), ("corrected", rx)):
+        if label == "corrected" and corr is None:
+            continue
+        pc = (psfs or {}).get(label) or _eye_psf(eye, pupil_photopic_mm, corr,
+                                                 knobs["psf_rays"], label)
+        pn = _eye_psf(eye, pupil_mesopic_mm, corr, knobs["psf_rays"], label)
+        sc = simulate(chart, pc, glare=glare)
+        sn = simulate(night, pn, glare=glare)
+        out["images"][f"chart_{label}"] = tonemap(sc.image, la_chart)
+        out["images"][f"night_{label}"] = tonemap(sn.image, None)
+        out["info"][label] = {"chart_energy_in": sc.info.get("energy_in"),
+                              "chart_energy_out": sc.info.get("energy_out"),
+                              "night_bright_sources": sn.info.get("bright_sources"),
+                              "glare_fraction": sn.info.get("glare_fraction")}
+    out["seconds"] = time.perf_counter() - t0
+    return out
+
+
+# ================================================================================== retina
+def _chart_scene(tmpdir, arcmin_per_px: float = 0.5):
+    """A Snellen chart (the vision stage's renderer) as a textured plane at 6 m."""
+    import cv2
+
+    from ..render.scene import parse_scene
+    from ..vision.charts import ChartSpec, render_chart
+    from ..vision.tonemap import srgb_encode
+
+    spec = ChartSpec.load("snellen")
+    img = render_chart(spec, arcmin_per_px=arcmin_per_px).image
+    lum = img.luminance()
+    rel = lum / float(lum.max())
+    png = f"{tmpdir}/snellen.png"
+    cv2.imwrite(png, np.rint(srgb_encode(rel) * 65535.0).astype(np.uint16))
+    H, W = rel.shape
+    d = spec.design_distance_m
+    ang = math.radians(arcmin_per_px / 60.0)
+    size = [2 * d * math.tan(0.5 * W * ang), 2 * d * math.tan(0.5 * H * ang)]
+    data = {"plane": [{"distance_m": d, "size_m": size, "texture": png,
+                       "luminance": float(lum.max())}],
+            "environment": {"luminance": 5.0}}
+    return parse_scene(data), math.degrees(W * ang), math.degrees(H * ang)
+
+
+def stage_retina(eye, rx, apex_radius_mm: float | None, asphericity_Q: float | None,
+                 knobs: dict) -> dict:
+    """The retina view (issue 8 tracer) of a Snellen chart at 6 m through the corrected eye.
+
+    If the tracer cannot take the measured (B-spline) cornea, the view is traced with the
+    cornea's best-fit conic (apex radius and Q from the topography) and marked as such."""
+    if not _has_module("vrr_clinic.render.camera"):
+        return unavailable("the retina tracer (issue 8, vrr_clinic.render) is not part of "
+                           "this build")
+    import tempfile
+
+    from ..optics.correction import Correction
+    from ..render import camera as C
+
+    t0 = time.perf_counter()
+    corr = None if rx is None else Correction(rx)
+    wl = float(getattr(C, "EYE_WAVELENGTH_NM", WAVELENGTH_NM))
+
+    def camera_for(e):
+        make = getattr(C, "_eye_camera", None)
+        if make is not None:
+            return make(e, wl, True, corr)
+        return C.camera_from_system(e.system(wl, correction=corr), wl, is_eye=True,
+                                    name=e.name)
+
+    note = "measured cornea"
+    try:
+        cam = camera_for(eye)
+    except UserError as exc:
+        if apex_radius_mm is None or asphericity_Q is None:
+            return unavailable(f"retina tracer: {exc}")
+        from ..optics.surfaces import Conic
+
+        cam = camera_for(eye.with_cornea(Conic(float(apex_radius_mm), float(asphericity_Q))))
+        note = (f"best-fit conic cornea (R = {apex_radius_mm:.2f} mm, Q = "
+                f"{asphericity_Q:+.2f}) - the tracer does not take the measured surface yet "
+                f"({' '.join(str(exc).split())})")
+    n = int(knobs["retina_size_px"])
+    with tempfile.TemporaryDirectory(prefix="vrr-retina-") as td:
+        scene, fov_w, fov_h = _chart_scene(td)
+        fov = min(fov_w, 2.0)  # the central lines: 20/40 ... 20/20 region of the chart
+        res = C.render(cam, scene, width=n, height=n, spp=int(knobs["retina_spp"]),
+                       fov_deg=fov, seed=0)
+    img = np.asarray(res["image"], dtype=np.float32)
+    stats = {k: res[k] for k in ("rays", "rays_per_s", "vignetted_fraction", "samples")
+             if k in res}
+    return {"status": "ok", "image": img, "fov_deg": fov, "note": note,
+            "corrected": rx is not None, "stats": stats,
+            "seconds": time.perf_counter() - t0}
+
+
+def is_ok(res: dict | None) -> bool:
+    return isinstance(res, dict) and res.get("status") == "ok"
+
+
+def finite_or_none(v):
+    try:
+        f = float(v)
+    except (TypeError, ValueError):
+        return None
+    return f if math.isfinite(f) else None

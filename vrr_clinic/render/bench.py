@@ -1,0 +1,102 @@
+"""Render-stage benchmarks: camera-ray throughput, Navarro image time, error vs samples."""
+
+from __future__ import annotations
+
+import statistics
+import time
+
+import numpy as np
+
+TEXTURED_PLANE = {"plane": [{"distance_m": 1.0, "size_m": [1.0, 1.0], "texture": "checker",
+                             "checks": 16, "luminance": 100.0}]}
+CHART_6M = {"plane": [{"distance_m": 6.0, "size_m": [2.0, 2.0], "texture": "checker",
+                       "checks": 32, "luminance": 100.0}]}
+
+
+def throughput(size: int = 512, spp: int = 16, repeats: int = 3, threads: int | None = None
+               ) -> dict:
+    """Camera rays per second through dgauss.50mm (11 surfaces) into a textured plane."""
+    import numba
+
+    from .camera import make_camera, render
+    from .scene import parse_scene
+
+    old = numba.get_num_threads()
+    if threads is not None:
+        numba.set_num_threads(threads)
+    try:
+        cam = make_camera("dgauss.50mm", focus_m=1.0)
+        sc = parse_scene(TEXTURED_PLANE)
+        render(cam, sc, width=32, height=32, spp=4, adaptive=0)   # compile / warm caches
+        rates, totals, per_cpu = [], [], []
+        for _ in range(repeats):
+            c0 = time.process_time()
+            r = render(cam, sc, width=size, height=size, spp=spp, adaptive=0)
+            cpu = time.process_time() - c0
+            rates.append(r["camera_rays"] / r["seconds_trace"])
+            totals.append(r["camera_rays"] / r["seconds"])
+            per_cpu.append(r["camera_rays"] / cpu)
+        return {"lens": "dgauss.50mm", "surfaces": cam.path.n_surfaces, "size": size,
+                "spp": spp, "threads": numba.get_num_threads(),
+                "rays_per_s_trace_median": statistics.median(rates),
+                "rays_per_s_end_to_end_median": statistics.median(totals),
+                "rays_per_s_runs": rates, "vignetted_fraction": r["vignetted_fraction"],
+                # CPU-time normalised: what the threads achieve per core-second of CPU they
+                # actually got (the machine is shared); x threads = an unloaded estimate
+                "rays_per_cpu_s_median": statistics.median(per_cpu),
+                "unloaded_estimate_rays_per_s": statistics.median(per_cpu)
+                * numba.get_num_threads()}
+    finally:
+        numba.set_num_threads(old)
+
+
+def navarro_image(size: int = 512, spp: int = 16, repeats: int = 3) -> dict:
+    """Wall time of a size x size image at spp samples through the Navarro eye."""
+    from .camera import make_camera, render
+    from .scene import parse_scene
+
+    sc = parse_scene(CHART_6M)
+    cam = make_camera("navarro", pupil_mm=4.0)
+    render(cam, sc, width=32, height=32, spp=4, fov_deg=20.0, adaptive=0)
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        camr = make_camera("navarro", pupil_mm=4.0)
+        r = render(camr, sc, width=size, height=size, spp=spp, fov_deg=20.0, adaptive=0)
+        times.append(time.perf_counter() - t0)
+    return {"eye": "navarro", "size": size, "spp": spp, "seconds_median": statistics.median(times),
+            "seconds_runs": times, "rays": r["camera_rays"]}
+
+
+def error_vs_samples(size: int = 128, ref_spp: int = 1024, spps=(1, 4, 16, 64, 256)) -> dict:
+    """RMS image error (relative to the mean) against a high-sample reference, and time."""
+    from .camera import make_camera, render
+    from .scene import parse_scene
+
+    sc = parse_scene(CHART_6M)
+    cam = make_camera("navarro", pupil_mm=4.0)
+    ref = render(cam, sc, width=size, height=size, spp=ref_spp, fov_deg=10.0, seed=999,
+                 adaptive=0)
+    rows = []
+    for spp in spps:
+        for adaptive in (0.0, 0.25):
+            r = render(cam, sc, width=size, height=size, spp=spp, fov_deg=10.0, seed=1,
+                       adaptive=adaptive)
+            err = float(np.sqrt(np.mean((r["image"] - ref["image"]) ** 2)) / ref["image"].mean())
+            rows.append({"spp": spp, "adaptive": adaptive,
+                         "samples_per_px": r["samples"]["per_pixel_mean"],
+                         "seconds": r["seconds"], "rel_rms_error": err,
+                         "estimated_rel_stderr": r["relative_stderr"]})
+    return {"reference_spp": ref_spp, "size": size, "rows": rows}
+
+
+def run_benchmarks(quick: bool = False, repeats: int = 3) -> dict:
+    out = {"machine": "2-core shared x86_64"}
+    size = 256 if quick else 512
+    out["throughput_2_threads"] = throughput(size, 16, repeats)
+    out["throughput_1_thread"] = throughput(size, 16, repeats, threads=1)
+    out["navarro_512x512x16"] = navarro_image(size, 16, repeats)
+    out["error_vs_samples"] = error_vs_samples(64 if quick else 128,
+                                               256 if quick else 1024,
+                                               (1, 4, 16, 64) if quick else (1, 4, 16, 64, 256))
+    return out

@@ -1,0 +1,219 @@
+"""CLI: ``vrr topo analyze``, ``vrr topo import``, ``vrr topo calibrate``.
+
+``register_analysis(topo)`` is called by :mod:`vrr_clinic.topography.commands` on the
+``vrr topo`` sub-app. Heavy work is imported inside the command functions.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+
+def _result_keys(summary: dict, fit_rms_um: float, rings: int, seconds: float, **extra) -> dict:
+    out = {
+        "simk": summary["simk"],
+        "apex_radius_mm": summary["apex_radius_mm"],
+        "asphericity_Q": summary["asphericity_Q"],
+        "indices": summary["indices"],
+        "classification": summary["classification"],
+        "fit_rms_um": fit_rms_um,
+        "rings_detected": rings,
+        "seconds": seconds,
+        "simk_5mm": summary["simk_5mm"],
+        "simk_7mm": summary["simk_7mm"],
+        "cone_apex": summary["cone_apex"],
+    }
+    out.update(extra)
+    return out
+
+
+def analyze_image(image, device=None, *, knots_mm=(1.2, 0.5), method: str = "spline",
+                  n_meridians: int = 256, z_apex_mm: float = 0.0) -> tuple[dict, object, object]:
+    """Detection -> reconstruction -> indices for one Placido image.
+
+    Returns (result dict, surface, detection)."""
+    import time
+
+    import numpy as np
+
+    from vrr_clinic.errors import UserError
+
+    from .device import load_device
+    from .indices import summarize
+    from .reconstruct import EdgeData, reconstruct
+    from .rings import detect_rings, load_image
+
+    t0 = time.perf_counter()
+    c0 = time.process_time()
+    dev = load_device(device)
+    img = load_image(image) if isinstance(image, (str, Path)) else np.asarray(image)
+    if img.shape[1] != dev.camera.width_px:
+        dev = dev.scaled(img.shape[1], img.shape[0])
+    det = detect_rings(img, dev, n_meridians=n_meridians)
+    f = det.found
+    if f.sum() < 50:
+        raise UserError(f"only {int(f.sum())} ring-edge points found; not a usable Placido image")
+    k = np.nonzero(f)[0]
+    edges = EdgeData(det.x_px[f], det.y_px[f], k, det.sigma_px[f])
+    if method == "arcstep":
+        from .arcstep import reconstruct_arcstep
+
+        rec = reconstruct_arcstep(dev, edges, n_meridians=n_meridians)
+    else:
+        rec = reconstruct(dev, edges, knots_mm=tuple(knots_mm), z_apex_mm=z_apex_mm)
+    summary = summarize(rec.surface)
+    out = _result_keys(summary, rec.info.get("fit_rms_um"), det.rings_detected,
+                       time.perf_counter() - t0, method=method,
+                       reconstruction={k2: v for k2, v in rec.info.items() if k2 != "levels"},
+                       detection_seconds=det.seconds, points=int(f.sum()),
+                       cpu_seconds=time.process_time() - c0,
+                       center_px=list(det.center_px))
+    return out, rec.surface, det
+
+
+def _parse_knots(text: str) -> tuple[float, ...]:
+    from vrr_clinic.errors import UserError
+
+    try:
+        vals = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        raise UserError(f"--knots must be comma-separated spacings in mm, got {text!r}") from None
+    if not vals or any(not (0.15 <= v <= 5.0) for v in vals):
+        raise UserError("--knots spacings must lie between 0.15 and 5 mm")
+    return vals
+
+
+def register_analysis(topo: typer.Typer) -> None:
+    """Add ``analyze``, ``import`` and ``calibrate`` to the ``vrr topo`` group."""
+
+    @topo.command("analyze")
+    def analyze_cmd(
+        image: Annotated[Path, typer.Argument(help="Placido image (PNG/JPEG, 8 or 16 bit).")],
+        device: Annotated[str, typer.Option(
+            "--device", help="Device name or TOML file.")] = "default",
+        export_surface: Annotated[Path | None, typer.Option(
+            "--export-surface", help="Write SURF.npz (x_mm, y_mm, z_mm).")] = None,
+        maps_dir: Annotated[Path | None, typer.Option(
+            "--maps-dir", help="Write map PNGs here.")] = None,
+        scale: Annotated[str, typer.Option(
+            "--scale", help="Map colour scale: absolute | normalized.")] = "absolute",
+        knots: Annotated[str, typer.Option(
+            "--knots", help="Knot spacings coarse->fine (mm): the quality knob.")] = "1.2,0.5",
+        method: Annotated[str, typer.Option(
+            "--method", help="spline | arcstep (baseline).")] = "spline",
+        apex_offset_um: Annotated[float, typer.Option(
+            "--apex-offset-um", help="Measured axial offset of the corneal vertex from the "
+            "device's working plane (um, + into the eye); Placido data cannot see it.")] = 0.0,
+        as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
+    ) -> None:
+        """Reconstruct the cornea from a Placido image: Sim-K, Q, indices, maps."""
+        from vrr_clinic.cliutil import emit
+        from vrr_clinic.errors import UserError, require_file
+
+        require_file(image, "image")
+        if method not in ("spline", "arcstep"):
+            raise UserError("--method must be spline or arcstep")
+        if scale not in ("absolute", "normalized"):
+            raise UserError("--scale must be absolute or normalized")
+        if not abs(apex_offset_um) <= 500:
+            raise UserError("--apex-offset-um must be within +-500 um")
+        out, surf, _ = analyze_image(image, device, knots_mm=_parse_knots(knots), method=method,
+                                     z_apex_mm=apex_offset_um * 1e-3)
+        _write_outputs(out, surf, export_surface, maps_dir, scale, title=Path(image).name)
+        emit(out, as_json, title="topography analysis")
+
+    @topo.command("import")
+    def import_cmd(
+        file: Annotated[Path, typer.Argument(help="Topographer export file.")],
+        fmt: Annotated[str, typer.Option("--format", help="Export format (cso).")] = "cso",
+        export_surface: Annotated[Path | None, typer.Option(
+            "--export-surface", help="Write SURF.npz (x_mm, y_mm, z_mm).")] = None,
+        maps_dir: Annotated[Path | None, typer.Option(
+            "--maps-dir", help="Write map PNGs here.")] = None,
+        scale: Annotated[str, typer.Option(
+            "--scale", help="Map colour scale: absolute | normalized.")] = "absolute",
+        as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
+    ) -> None:
+        """Import a real topographer export into the same surface, maps and indices."""
+        from vrr_clinic.cliutil import emit
+        from vrr_clinic.errors import UserError
+
+        from .cso import import_cso
+
+        if fmt.lower() != "cso":
+            raise UserError(f"unknown export format {fmt!r}; supported: cso")
+        out, surf = import_cso(file)
+        _write_outputs(out, surf, export_surface, maps_dir, scale, title=Path(file).name)
+        emit(out, as_json, title="topography import")
+
+    @topo.command("calibrate")
+    def calibrate_cmd(
+        images: Annotated[list[Path], typer.Argument(help="Placido images of test spheres.")],
+        radii: Annotated[str, typer.Option("--radii", help="Known sphere radii (mm), comma list.")],
+        device: Annotated[str, typer.Option("--device", help="Nominal device.")] = "default",
+        output: Annotated[Path | None, typer.Option(
+            "-o", "--output", help="Write the calibrated device TOML.")] = None,
+        as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
+    ) -> None:
+        """Calibrate a device from images of spheres of known radius."""
+        from vrr_clinic.cliutil import emit
+        from vrr_clinic.errors import UserError, atomic_write_text, require_file
+
+        from .reconstruct_calibrate import calibrate_device, device_to_toml
+
+        try:
+            rr = [float(v) for v in radii.split(",")]
+        except ValueError:
+            raise UserError(f"--radii must be comma-separated numbers, got {radii!r}") from None
+        if len(rr) != len(images):
+            raise UserError(f"{len(images)} images but {len(rr)} radii")
+        for p in images:
+            require_file(p, "image")
+        dev, report = calibrate_device([str(p) for p in images], rr, device)
+        if output is not None:
+            atomic_write_text(output, device_to_toml(dev))
+            report["device_file"] = str(output)
+        emit(report, as_json, title="device calibration")
+
+
+def register_bench(bench: typer.Typer) -> None:
+    """``vrr bench reconstruct``: elevation error against run time (knots, arc-step)."""
+
+    @bench.command("reconstruct")
+    def bench_reconstruct(
+        noise: Annotated[float, typer.Option("--noise", help="Edge noise (px, 1 sigma).")] = 0.25,
+        repeat: Annotated[int, typer.Option("--repeat", help="Timed runs (median).")] = 3,
+        images: Annotated[bool, typer.Option("--images", help="Also time the full analyze "
+                                             "pipeline on rendered 1024 x 1024 images.")] = False,
+        as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
+    ) -> None:
+        """Reconstruction accuracy vs run time on synthetic corneas (issue 5 table)."""
+        import contextlib
+        import sys
+
+        from vrr_clinic.cliutil import emit
+
+        from .reconstruct_bench import run_images, run_points
+
+        with contextlib.redirect_stdout(sys.stderr):  # per-row progress to stderr
+            res = {"noise_px": noise, "points": run_points(noise, repeat, 1)}
+            if images:
+                res["images"] = run_images(repeat)
+        emit(res, as_json, title="vrr bench reconstruct")
+
+
+def _write_outputs(out, surf, export_surface, maps_dir, scale, title):
+    if export_surface is not None:
+        from .reconstruct import export_surface_npz
+
+        export_surface_npz(export_surface, surf)
+        out["surface_file"] = str(export_surface)
+    if maps_dir is not None:
+        from .maps import compute_maps, save_all_maps
+
+        m = compute_maps(surf, half_width_mm=5.0, step_mm=0.05)  # NaN outside the zone
+        out["bfs_radius_mm"] = m.bfs_radius_mm
+        out["maps"] = save_all_maps(maps_dir, m, scale, title)

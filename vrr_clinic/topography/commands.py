@@ -1,0 +1,136 @@
+"""``vrr topo …`` commands (synthetic Placido images, ring detection) and ``vrr bench rings``.
+
+The reconstruction stage adds its commands (``analyze``, ``import``, ``calibrate``) from
+``vrr_clinic.topography.analysis_commands.register_analysis(topo)`` when that module exists.
+"""
+
+from __future__ import annotations
+
+import importlib
+import json
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from ..cliutil import console, emit, parse_pair, positive
+from ..errors import UserError
+
+
+def _synth(
+    surface_toml: Annotated[Path, typer.Argument(help="Surface description TOML file.")],
+    output: Annotated[Path, typer.Option("-o", "--output", help="Output PNG (IMAGE.truth.json is written next to it).")],
+    device: Annotated[str, typer.Option("--device", help="Device name (default, smartkc) or TOML file.")] = "default",
+    size: Annotated[int | None, typer.Option("--size", help="Image width in px (device optics scaled).")] = None,
+    noise: Annotated[float, typer.Option("--noise", help="Gaussian noise sigma in 8-bit grey levels.")] = 0.0,
+    lashes: Annotated[bool, typer.Option("--lashes", help="Draw eyelashes.")] = False,
+    lid: Annotated[bool, typer.Option("--lid", help="Draw an upper eyelid.")] = False,
+    glint: Annotated[bool, typer.Option("--glint", help="Add a saturated specular glint.")] = False,
+    breakup: Annotated[bool, typer.Option("--breakup", help="Tear-film break-up blotches.")] = False,
+    no_background: Annotated[bool, typer.Option("--no-background", help="No iris/pupil/sclera behind the rings.")] = False,
+    decenter_mm: Annotated[str, typer.Option("--decenter-mm", help="Eye decentration X,Y in mm.")] = "0,0",
+    tilt_deg: Annotated[str, typer.Option("--tilt-deg", help="Eye tilt about x,y in degrees.")] = "0,0",
+    blur_px: Annotated[float, typer.Option("--blur-px", help="Gaussian optical blur sigma (px).")] = 0.7,
+    supersample: Annotated[int, typer.Option("--supersample", help="N x N sub-samples on edge pixels.")] = 4,
+    bits: Annotated[int, typer.Option("--bits", help="PNG bit depth: 8 or 16.")] = 8,
+    seed: Annotated[int, typer.Option("--seed", help="Random seed for the nuisances and noise.")] = 0,
+    as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
+) -> None:
+    """Render a synthetic Placido image of a corneal surface (+ exact ring-edge truth)."""
+    import cv2
+
+    from ..errors import atomic_path, atomic_write_text
+    from .surface_file import parse_surface_file
+    from .synth import SynthOptions, render
+
+    if bits not in (8, 16):
+        raise UserError("--bits must be 8 or 16")
+    if size is not None and not 32 <= size <= 8192:
+        raise UserError("--size must be between 32 and 8192 px")
+    if noise < 0:
+        raise UserError("--noise must be >= 0")
+    if blur_px < 0:
+        raise UserError("--blur-px must be >= 0")
+    if not 1 <= supersample <= 16:
+        raise UserError("--supersample must be between 1 and 16")
+    if output.suffix.lower() != ".png":
+        raise UserError("output must be a .png file")
+    spec = parse_surface_file(surface_toml)
+    opts = SynthOptions(size_px=size, supersample=supersample, blur_px=blur_px, noise=noise,
+                        bits=bits, decenter_mm=parse_pair(decenter_mm, "--decenter-mm"),
+                        tilt_deg=parse_pair(tilt_deg, "--tilt-deg"),
+                        background=not no_background, lid=lid, lashes=lashes, glint=glint,
+                        breakup=breakup, seed=seed)
+    with console.status("rendering Placido image"):
+        res = render(spec, device, opts)
+    with atomic_path(output) as tmp:
+        if not cv2.imwrite(str(tmp), res.image_dn):
+            raise UserError(f"cannot write {output}")
+    truth_path = output.with_suffix(".truth.json")
+    res.truth["image"] = output.name
+    atomic_write_text(truth_path, json.dumps(res.truth))
+    vis = res.truth["visible"]
+    n_vis = sum(map(sum, vis))
+    emit({"image": str(output), "truth": str(truth_path), "size_px": res.truth["image_size_px"],
+          "center_px": res.truth["center_px"], "n_edges": res.truth["n_edges"],
+          "visible_points": n_vis, "rays": res.n_rays, "seconds": res.seconds}, as_json,
+         title="vrr topo synth")
+
+
+def _rings(
+    image: Annotated[Path, typer.Argument(help="Placido image (PNG/JPEG/TIFF, 8/16 bit).")],
+    device: Annotated[str, typer.Option("--device", help="Device name or TOML file.")] = "default",
+    output: Annotated[Path | None, typer.Option("-o", "--output", help="Write the points as CSV.")] = None,
+    meridians: Annotated[int, typer.Option("--meridians", help="Number of meridians (>= 256 recommended).")] = 256,
+    center: Annotated[str | None, typer.Option("--center", help="Known centre X,Y in px (skip the search).")] = None,
+    overlay: Annotated[Path | None, typer.Option("--overlay", help="Write an overlay PNG of the detected edges.")] = None,
+    as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
+) -> None:
+    """Detect, sub-pixel locate and number the Placido ring edges in an image."""
+    from .rings import detect_rings
+
+    if meridians < 8 or meridians > 4096:
+        raise UserError("--meridians must be between 8 and 4096")
+    c = parse_pair(center, "--center") if center else None
+    det = detect_rings(image, device, n_meridians=meridians, center_px=c)
+    if output is not None:
+        det.write_csv(output)
+    if overlay is not None:
+        from .rings_overlay import write_overlay
+
+        write_overlay(image, det, overlay)
+    out = det.summary()
+    if output is not None:
+        out["csv"] = str(output)
+    emit(out, as_json, title="vrr topo rings")
+
+
+def _bench_rings(
+    size: Annotated[int, typer.Option("--size", help="Image size (px).")] = 1024,
+    repeats: Annotated[int, typer.Option("--repeats", help="Timed runs (median reported).")] = 5,
+    as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
+) -> None:
+    """Time rendering (4x4 adaptive supersampling) and ring detection; report accuracy."""
+    from .rings_bench import bench_rings
+
+    positive(repeats, "--repeats")
+    emit(bench_rings(size=size, repeats=repeats), as_json, title="vrr bench rings")
+
+
+def register(app: typer.Typer, bench: typer.Typer) -> None:
+    """Create the ``topo`` group, add this stage's commands and the ``bench rings`` entry."""
+    topo = typer.Typer(help="Corneal topography: Placido images, rings, reconstruction.",
+                       no_args_is_help=True)
+    topo.command("synth")(_synth)
+    topo.command("rings")(_rings)
+    app.add_typer(topo, name="topo")
+    bench.command("rings")(_bench_rings)
+    try:
+        mod = importlib.import_module("vrr_clinic.topography.analysis_commands")
+    except ModuleNotFoundError as exc:
+        if exc.name != "vrr_clinic.topography.analysis_commands":
+            raise
+        return
+    mod.register_analysis(topo)
+    if hasattr(mod, "register_bench"):
+        mod.register_bench(bench)

@@ -1,0 +1,152 @@
+"""Benchmark: corneal reconstruction accuracy against run time (issue 5).
+
+Synthetic corneas of every kind (surface TOMLs below), exact ring-edge positions from the
+independent forward solve (``reconstruct_forward``) plus radial Gaussian edge noise
+(``--noise`` px, 0.25 = the issue-4 "realistic" detector error), reconstructed by the
+normal-fitting B-spline method at several knot densities and by arc-step. Reports the
+elevation RMS error over the central 8 mm (after piston and tilt), Sim-K, axis, Q and cone
+apex errors, and the median wall time of ``--repeat`` runs.
+
+Optionally (``--images``) the full ``vrr topo analyze`` pipeline on rendered 1024 x 1024
+images (render -> detect -> reconstruct -> indices), timed per stage.
+
+Usage: python benchmarks/topography_reconstruction.py [--noise 0.25] [--repeat 3] [--images]
+or ``vrr bench reconstruct``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import time
+
+import numpy as np
+
+SURFACES = {
+    "sphere": "[surface]\napex_radius_mm = 7.8\nconic = 0.0\n",
+    "conic": "[surface]\napex_radius_mm = 7.7\nconic = -0.25\n",
+    "toric30": "[surface]\nradius_x_mm = 7.5\nradius_y_mm = 7.9\nconic = -0.2\naxis_deg = 30\n",
+    "toric105_4D": "[surface]\nradius_x_mm = 7.2\nradius_y_mm = 7.85\nconic = -0.2\n"
+                   "axis_deg = 105\n",
+    "keratoconus": "[surface]\napex_radius_mm = 7.5\nconic = -0.4\n[[surface.bump]]\n"
+                   "height_um = 35\ncenter_mm = [0.5, -1.1]\nsigma_mm = 0.9\n",
+    "post_lasik": "[surface]\napex_radius_mm = 8.6\nconic = 0.7\n",
+    "zernike": "[surface]\napex_radius_mm = 7.8\nconic = -0.2\n[[surface.zernike]]\nj = 7\n"
+               "coefficient_um = 2.0\nradius_mm = 4.5\n[[surface.zernike]]\nj = 12\n"
+               "coefficient_um = 1.0\nradius_mm = 4.5\n",
+}
+CONE_CENTRE = (0.5, -1.1)
+METHODS = {
+    "spline h=1.2": ("spline", (1.2,)),
+    "spline h=1.2>0.6": ("spline", (1.2, 0.6)),
+    "spline h=1.2>0.5 (default)": ("spline", (1.2, 0.5)),
+    "spline h=1.2>0.6>0.4": ("spline", (1.2, 0.6, 0.4)),
+    "spline h=1.2>0.5>0.3": ("spline", (1.2, 0.5, 0.3)),
+    "arc-step": ("arcstep", None),
+}
+
+
+def elevation_rms_um(surface, truth, zone_mm=8.0):
+    g = np.linspace(-zone_mm / 2, zone_mm / 2, 81)
+    X, Y = np.meshgrid(g, g)
+    m = np.hypot(X, Y) <= zone_mm / 2
+    e = (surface.sag(X, Y) - truth.sag(X, Y))[m]
+    A = np.stack([np.ones(m.sum()), X[m], Y[m]], 1)
+    c, *_ = np.linalg.lstsq(A, e, rcond=None)
+    return float(np.sqrt(np.mean((e - A @ c) ** 2)) * 1000)
+
+
+def axis_err(a, b):
+    d = abs(a - b) % 180
+    return min(d, 180 - d)
+
+
+def run_points(noise, repeat, seed):
+    from vrr_clinic.topography.arcstep import reconstruct_arcstep
+    from vrr_clinic.topography.device import load_device
+    from vrr_clinic.topography.indices import cone_apex, fit_conic
+    from vrr_clinic.topography.maps import simk
+    from vrr_clinic.topography.reconstruct import reconstruct
+    from vrr_clinic.topography.reconstruct_forward import forward_edges, noisy_edges
+    from vrr_clinic.topography.surface_file import parse_surface_toml
+
+    dev = load_device("default")
+    rows = []
+    for name, txt in SURFACES.items():
+        truth = parse_surface_toml(txt).to_surface()
+        st = simk(truth)
+        qt = fit_conic(truth)["asphericity_Q"]
+        edges = noisy_edges(forward_edges(truth, dev), dev, noise, seed=seed)
+        for label, (kind, knots) in METHODS.items():
+            times = []
+            for _ in range(repeat):
+                t0 = time.perf_counter()
+                if kind == "arcstep":
+                    rec = reconstruct_arcstep(dev, edges)
+                else:
+                    rec = reconstruct(dev, edges, knots_mm=knots)
+                times.append(time.perf_counter() - t0)
+            s = rec.surface
+            sk = simk(s)
+            row = {"surface": name, "method": label, "seconds": statistics.median(times),
+                   "elev_rms_um": elevation_rms_um(s, truth),
+                   "dK1_D": sk["k1_D"] - st["k1_D"], "dK2_D": sk["k2_D"] - st["k2_D"],
+                   "axis_err_deg": axis_err(sk["k2_axis_deg"], st["k2_axis_deg"])
+                   if st["cyl_D"] >= 0.5 else None,
+                   "dQ": fit_conic(s)["asphericity_Q"] - qt,
+                   "fit_rms_um": rec.info.get("fit_rms_um")}
+            if name == "keratoconus":
+                a = cone_apex(s)
+                row["apex_err_mm"] = float(np.hypot(a["x_mm"] - CONE_CENTRE[0],
+                                                    a["y_mm"] - CONE_CENTRE[1]))
+            rows.append(row)
+            print(json.dumps(row), flush=True)
+    return rows
+
+
+def run_images(repeat):
+    from vrr_clinic.topography.analysis_commands import analyze_image
+    from vrr_clinic.topography.surface_file import parse_surface_toml
+    from vrr_clinic.topography.synth import SynthOptions, render
+
+    out = []
+    for name in ("toric30", "keratoconus"):
+        spec = parse_surface_toml(SURFACES[name])
+        truth = spec.to_surface()
+        img = render(spec, "default", SynthOptions(noise=2.0, seed=1)).image_dn
+        for label, method, knots in (("spline h=1.2>0.6>0.4", "spline", (1.2, 0.6, 0.4)),
+                                     ("spline h=1.2>0.5 (default)", "spline", (1.2, 0.5)),
+                                     ("arc-step", "arcstep", None)):
+            ts, tr, td = [], [], []
+            for _ in range(repeat):
+                t0 = time.perf_counter()
+                res, surf, det = analyze_image(img, "default", knots_mm=knots, method=method)
+                ts.append(time.perf_counter() - t0)
+                tr.append(res["reconstruction"]["seconds"])
+                td.append(res["detection_seconds"])
+            row = {"image": name, "method": label, "analyze_seconds": statistics.median(ts),
+                   "detect_seconds": statistics.median(td),
+                   "reconstruct_seconds": statistics.median(tr),
+                   "elev_rms_um": elevation_rms_um(surf, truth),
+                   "k2_D": res["simk"]["k2_D"], "rings_detected": res["rings_detected"]}
+            out.append(row)
+            print(json.dumps(row), flush=True)
+    return out
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--noise", type=float, default=0.25)
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--images", action="store_true")
+    ap.add_argument("--json", action="store_true", help="print one JSON object at the end")
+    a = ap.parse_args(argv)
+    res = {"noise_px": a.noise, "points": run_points(a.noise, a.repeat, a.seed)}
+    if a.images:
+        res["images"] = run_images(a.repeat)
+    if a.json:
+        print(json.dumps(res))
+    return res
+

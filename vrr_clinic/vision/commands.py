@@ -1,0 +1,258 @@
+"""CLI of the vision stage: ``vrr chart``, ``vrr scene``, ``vrr simulate``, ``vrr acuity``,
+``vrr bench convolve``. Heavy work is imported inside the commands."""
+
+from __future__ import annotations
+
+import math
+import time
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from ..cliutil import console, emit, positive
+from ..errors import UserError
+
+JsonOpt = Annotated[bool, typer.Option("--json", help="Print one JSON object on stdout.")]
+OutOpt = Annotated[Path, typer.Option("-o", "--output", help="Output EXR file.")]
+PngOpt = Annotated[Path | None, typer.Option("--png", help="Also write a tone-mapped PNG.")]
+
+
+def chart(
+    name: Annotated[str, typer.Argument(help="snellen, etdrs, or a chart TOML file.")],
+    output: OutOpt,
+    distance_m: Annotated[float | None, typer.Option(
+        "--distance-m", help="viewing distance (default: the chart's design distance)")] = None,
+    arcmin_per_px: Annotated[float, typer.Option("--arcmin-per-px")] = 0.25,
+    luminance: Annotated[float | None, typer.Option(
+        "--luminance", help="background luminance, cd/m2")] = None,
+    contrast: Annotated[float | None, typer.Option(
+        "--contrast", help="Weber contrast of the letters, 0-1")] = None,
+    png: PngOpt = None,
+    as_json: JsonOpt = False,
+) -> None:
+    """Render an acuity chart as HDR luminance (cd/m2) in angular units."""
+    from .charts import ChartSpec, render_chart
+    from .image import write_exr
+    from .tonemap import tonemap, write_png
+
+    positive(arcmin_per_px, "--arcmin-per-px")
+    t0 = time.perf_counter()
+    spec = ChartSpec.load(name)
+    rc = render_chart(spec, distance_m=distance_m, arcmin_per_px=arcmin_per_px,
+                      luminance_cd_m2=luminance, contrast=contrast)
+    write_exr(output, rc.image)
+    if png:
+        write_png(png, tonemap(rc.image))
+    h, w = rc.image.shape
+    emit({"output": str(output), "width": w, "height": h, "arcmin_per_px": arcmin_per_px,
+          "distance_m": rc.image.meta["distance_m"], "luminance_cd_m2":
+          rc.image.meta["luminance_cd_m2"], "contrast": rc.image.meta["contrast"],
+          "line_logmar": [round(v, 3) for v in rc.line_logmar],
+          "seconds": time.perf_counter() - t0}, as_json, f"chart {spec.name}")
+
+
+def scene(
+    name: Annotated[str, typer.Argument(help="night-driving, or a scene TOML file.")],
+    output: OutOpt,
+    width: Annotated[int, typer.Option("--width", help="pixels")] = 2048,
+    height: Annotated[int, typer.Option("--height", help="pixels")] = 1024,
+    fov_deg: Annotated[float, typer.Option("--fov-deg", help="horizontal field, degrees")] = 60.0,
+    supersample: Annotated[int, typer.Option("--supersample")] = 2,
+    luminance_only: Annotated[bool, typer.Option("--luminance-only",
+                                                 help="write Y instead of RGB")] = False,
+    png: PngOpt = None,
+    as_json: JsonOpt = False,
+) -> None:
+    """Render a procedural HDR scene in physical luminance (cd/m2)."""
+    from .image import write_exr
+    from .scene import night_driving
+    from .tonemap import tonemap, write_png
+
+    t0 = time.perf_counter()
+    img = night_driving(width, height, fov_deg, definition=name, supersample=supersample,
+                        rgb=not luminance_only)
+    write_exr(output, img)
+    if png:
+        write_png(png, tonemap(img))
+    lum = img.luminance()
+    emit({"output": str(output), "width": width, "height": height,
+          "arcmin_per_px": img.arcmin_per_px, "min_cd_m2": float(lum.min()),
+          "max_cd_m2": float(lum.max()),
+          "dynamic_range_decades": math.log10(float(lum.max()) / max(float(lum.min()), 1e-12)),
+          "lamp_illuminance_lx": img.meta.get("lamp_illuminance_lx"),
+          "seconds": time.perf_counter() - t0}, as_json, f"scene {name}")
+
+
+def _glare_model(no_glare: bool, model: str, age: float, pigmentation: float):
+    from .glare import GlareModel
+
+    return None if no_glare else GlareModel(model, age, pigmentation)
+
+
+def simulate_cmd(
+    image: Annotated[Path, typer.Argument(help="HDR input (EXR, RGB or Y, cd/m2).")],
+    output: OutOpt,
+    eye: Annotated[str, typer.Option(
+        "--eye", help="schematic eye, eye TOML, or synthetic: ideal, defocus:D, gaussian:S")
+    ] = "navarro",
+    correction: Annotated[str | None, typer.Option("--correction", help='"S C x A"')] = None,
+    pupil: Annotated[float, typer.Option("--pupil", help="pupil diameter, mm")] = 4.0,
+    age: Annotated[float, typer.Option("--age", help="years (glare)")] = 25.0,
+    pigmentation: Annotated[float, typer.Option(
+        "--pigmentation", help="0 very dark ... 1.2 very light eyes")] = 0.5,
+    no_glare: Annotated[bool, typer.Option("--no-glare", help="eye PSF only")] = False,
+    glare_model: Annotated[str, typer.Option("--glare-model", help="cie or spencer")] = "cie",
+    glare_quality: Annotated[str, typer.Option(
+        "--glare-quality", help="accurate (0.1 % per pixel) or fast")] = "accurate",
+    export_psf: Annotated[Path | None, typer.Option("--export-psf",
+                                                    help="write the applied PSF (.npz)")] = None,
+    png: PngOpt = None,
+    compare_png: Annotated[Path | None, typer.Option(
+        "--compare-png", help="side-by-side original | simulated PNG")] = None,
+    arcmin_per_px: Annotated[float | None, typer.Option(
+        "--arcmin-per-px", help="pixel pitch for EXRs without vrr metadata")] = None,
+    rays: Annotated[int, typer.Option("--rays", help="PSF rays (optics eyes)")] = 200_000,
+    polychromatic: Annotated[bool, typer.Option("--polychromatic",
+                                                help="R, G, B PSFs (optics eyes)")] = False,
+    zones: Annotated[int, typer.Option("--zones",
+                                       help="N x N field PSFs (spatially varying)")] = 1,
+    boundary: Annotated[str, typer.Option("--boundary", help="reflect or zero")] = "reflect",
+    as_json: JsonOpt = False,
+) -> None:
+    """Convolve an HDR image with the eye's PSF and glare: what the patient sees."""
+    from .image import read_exr, write_exr
+    from .psfs import eye_psf
+    from .simulate import export_psf as _export
+    from .simulate import simulate, simulate_zones, zone_field_deg
+    from .tonemap import side_by_side, tonemap, write_png
+
+    t0 = time.perf_counter()
+    positive(pupil, "--pupil")
+    if rays < 1000:
+        raise UserError("--rays must be at least 1000")
+    if not (1 <= zones <= 5):
+        raise UserError("--zones must be 1 to 5")
+    img = read_exr(image, arcmin_per_px)
+    gm = _glare_model(no_glare, glare_model, age, pigmentation)
+    t1 = time.perf_counter()
+    try:  # a chart carries its viewing distance: the eye focuses at infinity, sees vergence
+        obj_m = float(img.meta.get("distance_m", math.inf))
+    except (TypeError, ValueError):
+        obj_m = math.inf
+    if zones == 1:
+        psf = eye_psf(eye, pupil_mm=pupil, correction=correction, rays=rays,
+                      polychromatic=polychromatic, object_distance_m=obj_m)
+        psfs = None
+    else:
+        fields = zone_field_deg(img, zones, zones)
+        psfs = [[eye_psf(eye, pupil_mm=pupil, correction=correction, rays=rays,
+                         polychromatic=polychromatic, field_deg=f, object_distance_m=obj_m)
+                 for f in row]
+                for row in fields]
+        psf = psfs[0][0]
+    psf_seconds = time.perf_counter() - t1
+    console.log(f"PSF {psf.source}: {psf.psf.shape[0]} px at {psf.arcmin_per_px:g} arcmin/px "
+                f"({psf_seconds:.2f} s)")
+    if psfs is None:
+        sim = simulate(img, psf, glare=gm, boundary=boundary, glare_quality=glare_quality)
+    else:
+        sim = simulate_zones(img, psfs, glare=gm, boundary=boundary,
+                             glare_quality=glare_quality)
+    write_exr(output, sim.image)
+    if export_psf:
+        _export(export_psf, sim, img)
+    if png:
+        write_png(png, tonemap(sim.image, adaptation_cd_m2=None))
+    if compare_png:
+        write_png(compare_png, side_by_side(img, sim.image,
+                                            labels=("original", f"simulated: {eye}")))
+    info = sim.info
+    out = {"output": str(output), "seconds": time.perf_counter() - t0,
+           "convolve_seconds": info["convolve_seconds"], "psf_seconds": psf_seconds,
+           "energy_in": info["energy_in"], "energy_out": info["energy_out"],
+           "energy_rel_error": info["energy_rel_error"],
+           "bright_sources": info["bright_sources"], "bright_pixels": info["bright_pixels"],
+           "bright_threshold": info["bright_threshold"], "bright_method": info["bright_method"],
+           "glare_tail_pass": info.get("far_method", "none"),
+           "glare": gm.model if gm else None, "glare_fraction": info.get("glare_fraction", 0.0),
+           "glare_quality": glare_quality,
+           "psf_source": psf.source, "psf_figures": psf.figures,
+           "kernel_shape": info["kernel_shape"], "boundary": boundary,
+           "zones": [zones, zones]}
+    emit(out, as_json, "simulate")
+
+
+def acuity_cmd(
+    eye: Annotated[str, typer.Argument(
+        help="schematic eye, eye TOML, or synthetic: ideal, defocus:D, gaussian:S")],
+    correction: Annotated[str | None, typer.Option("--correction", help='"S C x A"')] = None,
+    pupil: Annotated[float, typer.Option("--pupil", help="pupil diameter, mm")] = 3.0,
+    distance_m: Annotated[float, typer.Option("--distance-m",
+                                              help="chart distance (ETDRS: 4 m)")] = 4.0,
+    contrast: Annotated[float, typer.Option("--contrast", help="letter contrast")] = 0.95,
+    rays: Annotated[int, typer.Option("--rays", help="PSF rays (optics eyes)")] = 200_000,
+    no_diffraction: Annotated[bool, typer.Option("--no-diffraction")] = False,
+    templates: Annotated[str, typer.Option(
+        "--templates", help="blurred (ideal observer) or sharp (unaware of the blur)")
+    ] = "blurred",
+    trials: Annotated[int, typer.Option("--trials")] = 4000,
+    as_json: JsonOpt = False,
+) -> None:
+    """Predicted acuity: an ideal observer reads a simulated ETDRS chart."""
+    from .acuity import predict_acuity
+    from .psfs import eye_psf
+
+    t0 = time.perf_counter()
+    positive(pupil, "--pupil")
+    positive(distance_m, "--distance-m")
+    if not (100 <= trials <= 100_000):
+        raise UserError("--trials must be 100 to 100000")
+    psf = eye_psf(eye, pupil_mm=pupil, correction=correction, rays=rays,
+                  object_distance_m=distance_m)
+    res = predict_acuity(psf, pupil_mm=pupil, diffraction=not no_diffraction,
+                         contrast=contrast, trials=trials, templates=templates)
+    res.update({"eye": eye, "correction": correction, "distance_m": distance_m,
+                "psf_source": psf.source, "psf_seconds": psf.seconds,
+                "seconds": time.perf_counter() - t0})
+    if not as_json:
+        res = {k: v for k, v in res.items() if k != "lines"}
+    emit(res, as_json, f"acuity {eye}")
+
+
+def bench_convolve(
+    width: Annotated[int, typer.Option("--width")] = 2048,
+    height: Annotated[int, typer.Option("--height")] = 1024,
+    psf_size: Annotated[int, typer.Option("--psf-size")] = 256,
+    repeats: Annotated[int, typer.Option("--repeats", help="timed runs (median)")] = 5,
+    hdr_check: Annotated[bool, typer.Option("--hdr-check/--no-hdr-check",
+                                            help="also check simulate's glare kernel")] = True,
+    as_json: JsonOpt = False,
+) -> None:
+    """RGB HDR scene ⊗ PSF: vrr vs scipy.signal.fftconvolve, time against error."""
+    from .bench import run_convolve_benchmark, run_hdr_glare_check
+
+    if repeats < 1 or psf_size < 3 or width < 64 or height < 64:
+        raise UserError("bad benchmark size")
+    res = run_convolve_benchmark(width, height, psf_size, repeats, log=console.log)
+    if hdr_check:
+        res["hdr_glare_check"] = run_hdr_glare_check(width, height, log=console.log)
+    if not as_json:
+        from rich.table import Table
+
+        t = Table(title=f"{width}x{height} RGB ⊗ {psf_size}² PSF (median of {repeats})")
+        for c in ("method", "median s", "max rel. error", "energy error"):
+            t.add_column(c)
+        for r in res["rows"]:
+            t.add_row(r["method"], f"{r['median_s']:.3f}", f"{r['max_rel_error']:.2e}",
+                      f"{r['energy_rel_error']:.1e}")
+        console.print(t)
+    emit({k: v for k, v in res.items() if as_json or k != "rows"}, as_json, "bench convolve")
+
+
+def register(app: typer.Typer, bench: typer.Typer) -> None:
+    app.command("chart")(chart)
+    app.command("scene")(scene)
+    app.command("simulate")(simulate_cmd)
+    app.command("acuity")(acuity_cmd)
+    bench.command("convolve")(bench_convolve)

@@ -1,0 +1,193 @@
+"""Eye PSFs for the vision stage: from the optics stage (lazily imported) or synthetic.
+
+``eye`` strings understood by :func:`eye_psf`:
+
+* a schematic-eye name or eye TOML file (``navarro``, ``arizona``, ``my-eye.toml`` …): the
+  geometric PSF of :func:`vrr_clinic.optics.psf.geometric_psf` (imported only here);
+* ``ideal``: a perfect eye (a delta PSF; add ``diffraction`` for the Airy pattern);
+* ``defocus:D``: an aberration-free eye with D dioptres of defocus: a uniform disc of angular
+  diameter ``3.44 · pupil_mm · |D|`` arcmin (geometric optics, clinical.md §2 rule of thumb);
+* ``gaussian:S``: a Gaussian of standard deviation S arcmin.
+
+A spectacle ``correction`` adds to the defocus of synthetic eyes as ``−M`` (a +1.00 D lens
+in front of an emmetrope makes 1 D of myopic defocus), a near object subtracts its vergence,
+and (``accommodate=True``) a net hyperopic defocus is cleared by accommodation; with optics
+eyes everything is traced (their accommodation is the eye model's).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..errors import UserError
+from . import sloan
+
+ARCMIN_PER_RAD = 180.0 * 60.0 / math.pi
+DISC_ARCMIN_PER_D_MM = 3.44  # blur-disc diameter per dioptre per mm of pupil
+
+
+@dataclass
+class EyePSF:
+    """A PSF (sum 1, centre pixel (S//2, S//2)) at ``arcmin_per_px``; ``rgb`` optional."""
+
+    psf: np.ndarray
+    arcmin_per_px: float
+    rgb: np.ndarray | None = None
+    source: str = "synthetic"
+    seconds: float = 0.0
+    figures: dict = field(default_factory=dict)
+
+    def kernel(self, use_rgb: bool) -> np.ndarray:
+        return self.rgb if (use_rgb and self.rgb is not None) else self.psf
+
+
+def _spherical_equivalent(correction: str | None) -> float:
+    if not correction:
+        return 0.0
+    try:
+        from ..optics.correction import parse_correction
+    except ImportError:  # pragma: no cover - optics always present in the package
+        parts = correction.replace("x", " ").split()
+        return float(parts[0]) + (float(parts[1]) / 2 if len(parts) > 1 else 0.0)
+    try:
+        rx = parse_correction(correction)
+    except ValueError as exc:
+        raise UserError(str(exc)) from None
+    return rx.sphere_D + rx.cylinder_D / 2.0
+
+
+def disc_psf(diameter_arcmin: float, arcmin_per_px: float) -> np.ndarray:
+    """Uniform disc, exact pixel-area coverage (a 512-gon), centred, sum 1."""
+    r_px = 0.5 * diameter_arcmin / arcmin_per_px
+    if r_px < 0.5:
+        k = np.zeros((1, 1))
+        k[0, 0] = 1.0
+        return k
+    half = int(math.ceil(r_px + 1))
+    n = 2 * half + 1
+    a = np.linspace(0, 2 * math.pi, sloan.ARC_SEGMENTS, endpoint=False)
+    ring = np.stack([half + 0.5 + r_px * np.cos(a), half + 0.5 + r_px * np.sin(a)], axis=1)
+    k = sloan.rasterize([ring], (n, n))
+    return k / k.sum()
+
+
+def gaussian_psf(sigma_arcmin: float, arcmin_per_px: float, n_sigma: float = 5.0
+                 ) -> np.ndarray:
+    """Pixel-integrated Gaussian (erf differences), centred, sum 1."""
+    from scipy.special import erf
+
+    s = sigma_arcmin / arcmin_per_px
+    if s <= 0:
+        return np.ones((1, 1))
+    half = max(1, int(math.ceil(n_sigma * s)))
+    e = np.arange(-half - 0.5, half + 1.0)
+    c = np.diff(0.5 * (1 + erf(e / (math.sqrt(2) * s))))
+    k = np.outer(c, c)
+    return k / k.sum()
+
+
+def airy_psf(pupil_mm: float, wavelength_nm: float, arcmin_per_px: float,
+             radius_arcmin: float | None = None, ss: int = 7) -> np.ndarray:
+    """Diffraction (Airy) PSF of a circular pupil, pixel-integrated, sum 1 on the grid."""
+    from scipy.special import j1
+
+    lam_rad = wavelength_nm * 1e-9 / (pupil_mm * 1e-3)  # λ / D in radians
+    first_zero = 1.22 * lam_rad * ARCMIN_PER_RAD
+    if radius_arcmin is None:
+        radius_arcmin = 6 * first_zero
+    half = max(1, int(math.ceil(radius_arcmin / arcmin_per_px)))
+    off = (np.arange(ss) + 0.5) / ss - 0.5
+    idx = np.arange(-half, half + 1, dtype=np.float64)
+    out = np.zeros((2 * half + 1, 2 * half + 1))
+    for oy in off:
+        for ox in off:
+            r = np.hypot(idx[:, None] + oy, idx[None, :] + ox) * arcmin_per_px / ARCMIN_PER_RAD
+            x = math.pi * r / lam_rad
+            with np.errstate(invalid="ignore", divide="ignore"):
+                v = np.where(x > 1e-12, (2 * j1(x) / np.where(x > 1e-12, x, 1.0)) ** 2, 1.0)
+            out += v
+    return out / out.sum()
+
+
+def add_diffraction(psf: np.ndarray, arcmin_per_px: float, pupil_mm: float,
+                    wavelength_nm: float = 555.0) -> np.ndarray:
+    """Convolve a geometric PSF with the pupil's Airy pattern (an approximation that is
+    exact for an aberration-free eye), keeping it centred and summing to 1."""
+    from scipy.signal import fftconvolve
+
+    a = airy_psf(pupil_mm, wavelength_nm, arcmin_per_px)
+    out = np.clip(fftconvolve(psf, a, mode="full"), 0.0, None)
+    return out / out.sum()
+
+
+def eye_psf(eye: str, *, pupil_mm: float = 3.0, correction: str | None = None,
+            rays: int = 200_000, bin_arcmin: float = 0.25, polychromatic: bool = False,
+            accommodation_D: float = 0.0, field_deg=(0.0, 0.0), seed: int = 0,
+            object_distance_m: float = math.inf, accommodate: bool = True) -> EyePSF:
+    """The eye's PSF: synthetic (see the module docstring) or from the optics stage.
+
+    ``object_distance_m``: the distance of the viewed object (a chart at 4 m adds −0.25 D of
+    vergence, which an eye without accommodation sees as defocus).
+    """
+    t0 = time.perf_counter()
+    if not (0.5 <= pupil_mm <= 10.0):
+        raise UserError(f"pupil must be 0.5…10 mm, got {pupil_mm}")
+    name = str(eye)
+    kind, _, arg = name.partition(":")
+    if kind in ("ideal", "defocus", "gaussian"):
+        m = _spherical_equivalent(correction)
+        try:
+            val = float(arg) if arg else 0.0
+        except ValueError:
+            raise UserError(f"bad synthetic eye {name!r}; use defocus:D or gaussian:S") from None
+        if kind == "gaussian":
+            psf = gaussian_psf(val, bin_arcmin) if val > 0 else np.ones((1, 1))
+            if m:
+                psf = _conv(psf, disc_psf(DISC_ARCMIN_PER_D_MM * pupil_mm * abs(m), bin_arcmin))
+        else:
+            vergence = 0.0 if math.isinf(object_distance_m) else 1.0 / object_distance_m
+            defocus = (val if kind == "defocus" else 0.0) - m - vergence  # myopic positive
+            if defocus < 0 and accommodate:
+                defocus = 0.0  # a young eye accommodates away hyperopic blur
+            psf = disc_psf(DISC_ARCMIN_PER_D_MM * pupil_mm * abs(defocus), bin_arcmin)
+        return EyePSF(psf, bin_arcmin, None, f"synthetic:{name}", time.perf_counter() - t0,
+                      {"pupil_mm": pupil_mm})
+    try:
+        from ..optics.correction import Correction, parse_correction
+        from ..optics.eyes import load_eye
+        from ..optics.psf import geometric_psf
+    except ImportError as exc:  # the optics stage is missing
+        raise UserError(f"optics PSF not available ({exc}); use a synthetic eye "
+                        "(ideal, defocus:D, gaussian:S)") from None
+    e = load_eye(name, accommodation_D=accommodation_D, pupil_mm=pupil_mm)
+    corr = None
+    if correction:
+        try:
+            corr = Correction(parse_correction(correction))
+        except ValueError as exc:
+            raise UserError(str(exc)) from None
+    r = geometric_psf(e, rays=rays, correction=corr, bin_arcmin=bin_arcmin,
+                      polychromatic=polychromatic, field_deg=field_deg, seed=seed,
+                      object_distance_m=object_distance_m)
+    psf = np.asarray(r.psf, dtype=np.float64)
+    rgb = None if r.rgb is None else np.asarray(r.rgb, dtype=np.float64)
+    if psf.shape[0] % 2 == 0:  # centre pixel S//2: append a zero row/column to make it odd
+        psf = np.pad(psf, ((0, 1), (0, 1)))
+        if rgb is not None:
+            rgb = np.pad(rgb, ((0, 0), (0, 1), (0, 1)))
+    figs = {"geometric_strehl": r.geometric_strehl, "rms_spot_arcmin": r.rms_spot_arcmin,
+            "ee50_arcmin": r.ee50_arcmin, "rays_traced": r.rays_traced,
+            "rays_on_retina": r.rays_on_retina, "pupil_mm": pupil_mm}
+    return EyePSF(psf / psf.sum(), float(r.arcmin_per_px), rgb, f"optics:{name}",
+                  time.perf_counter() - t0, figs)
+
+
+def _conv(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    from scipy.signal import fftconvolve
+
+    out = np.clip(fftconvolve(a, b, mode="full"), 0.0, None)
+    return out / out.sum()
