@@ -133,6 +133,46 @@ def part_quality(dev, meridians, n_eyes=10):
     return table
 
 
+def part_image(dev, quality, noise_dn=(2.0,), seeds=(0, 1)):
+    """Through the image path: synthetic Placido image (renderer) -> ring detection ->
+    reconstruction -> uncertainty; does the interval hold the true Sim-K?"""
+    from importlib import resources
+
+    from vrr_clinic.topography.maps import simk
+    from vrr_clinic.topography.reconstruct import EdgeData, reconstruct
+    from vrr_clinic.topography.rings import detect_rings
+    from vrr_clinic.topography.surface_file import parse_surface_toml
+    from vrr_clinic.topography.synth import SynthOptions, render
+    from vrr_clinic.topography.uncertainty import analyze_uncertainty
+
+    root = resources.files("vrr_clinic.topography") / "data" / "surfaces"
+    rows = []
+    for name in ("toric", "keratoconus", "normal", "post_lasik", "irregular"):
+        spec = parse_surface_toml((root / f"{name}.toml").read_text())
+        st = simk(spec.to_surface())
+        for nd in noise_dn:
+            for sd in seeds:
+                img = render(spec, dev, SynthOptions(noise=nd, seed=sd, truth=False)).image_dn
+                det = detect_rings(img, dev)
+                f = det.found
+                k = np.nonzero(f)[0]
+                edges = EdgeData(det.x_px[f], det.y_px[f], k, det.sigma_px[f])
+                rec = reconstruct(dev, edges, knots_mm=(1.2, 0.6))
+                u = analyze_uncertainty(dev, edges, rec, quality=quality, seed=sd)
+                ci = u["simk_ci95"]
+                row = {"surface": name, "noise_dn": nd, "seed": sd, "points": int(edges.n),
+                       "truth_k1_D": st["k1_D"], "truth_k2_D": st["k2_D"],
+                       "k1_ci": ci["k1_D"], "k2_ci": ci["k2_D"],
+                       "k1_in": ci["k1_D"][0] <= st["k1_D"] <= ci["k1_D"][1],
+                       "k2_in": ci["k2_D"][0] <= st["k2_D"] <= ci["k2_D"][1],
+                       "k2_sd": u["simk_sd"]["k2_D"],
+                       "noise_scale": u["nuisances"]["noise_scale"]["median"],
+                       "p_keratoconus": u["p_keratoconus"], "seconds": u["mcmc"]["seconds"]}
+                rows.append(row)
+                print(row, flush=True)
+    return rows
+
+
 def main(argv=None):
     from vrr_clinic.topography.device import load_device
 
@@ -155,6 +195,8 @@ def main(argv=None):
         out["sharp"] = part_sharp(dev, a.meridians, a.quality)
     if "quality" in parts:
         out["quality"] = part_quality(dev, a.meridians)
+    if "image" in parts:
+        out["image"] = part_image(dev, a.quality)
     with open(a.out, "w") as fh:
         json.dump(out, fh, indent=1, default=lambda v: v.tolist() if hasattr(v, "tolist")
                   else (bool(v) if isinstance(v, np.bool_) else float(v)))

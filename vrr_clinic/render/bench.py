@@ -95,7 +95,7 @@ def run_benchmarks(quick: bool = False, repeats: int = 3) -> dict:
     size = 256 if quick else 512
     out["throughput_2_threads"] = throughput(size, 16, repeats)
     out["throughput_1_thread"] = throughput(size, 16, repeats, threads=1)
-    out["navarro_512x512x16"] = navarro_image(size, 16, repeats)
+    out[f"navarro_{size}x{size}x16"] = navarro_image(size, 16, repeats)
     out["error_vs_samples"] = error_vs_samples(64 if quick else 128,
                                                256 if quick else 1024,
                                                (1, 4, 16, 64) if quick else (1, 4, 16, 64, 256))

@@ -119,7 +119,8 @@ def eye_edges(eye: SyntheticEye, device, n_meridians: int = 256, noise_seed: int
 
 def study_eye(eye: SyntheticEye, device, *, quality: str = "fast", seed: int = 0,
               n_meridians: int = 256, knots_mm=(1.2, 0.6), n_elev: int = 40,
-              noise_seed: int = 0, sigma_px: float | None = None, keep=None) -> dict:
+              noise_seed: int = 0, sigma_px: float | None = None, keep=None,
+              **uncertainty_kw) -> dict:
     """Reconstruct + uncertainty of one synthetic eye; whether each 95 % interval holds the
     truth (K1, K2, axis, elevation at ``n_elev`` random points within 8 mm in the measured
     zone)."""
@@ -131,7 +132,8 @@ def study_eye(eye: SyntheticEye, device, *, quality: str = "fast", seed: int = 0
     t0 = time.perf_counter()
     rec = reconstruct(device, edges, knots_mm=tuple(knots_mm))
     t_rec = time.perf_counter() - t0
-    u = analyze_uncertainty(device, edges, rec, quality=quality, seed=seed, keep_draws=True)
+    u = analyze_uncertainty(device, edges, rec, quality=quality, seed=seed, keep_draws=True,
+                            **uncertainty_kw)
     st = simk(eye.truth)
     ci = u["simk_ci95"]
     out = {"kind": eye.kind, "sigma_px": eye.sigma_px if sigma_px is None else sigma_px,
