@@ -110,6 +110,8 @@ def test_export_plain_and_deidentified(cohort, tmp_path, monkeypatch):
     deid = list(csv.DictReader((tmp_path / "d.csv").open()))
     text = (tmp_path / "d.csv").read_text()
     assert "DEMO-0001" not in text and "exam_date" not in deid[0] and "source" not in deid[0]
+    assert "broken" not in text  # the failed record's folder is stripped from its error
+    assert any("patient.age_years" in d["error"] for d in deid)
     expect = {hmac.new(key, p["patient_id"].encode(), hashlib.sha256).hexdigest()[:32]
               for p in plain}
     assert {d["patient_id"] for d in deid} == expect

@@ -234,3 +234,35 @@ def test_reversed_system_retraces_rays_back_to_the_cornea():
     np.testing.assert_allclose(back.pos[0], x, atol=1e-9)
     np.testing.assert_allclose(back.pos[1], y, atol=1e-9)
     np.testing.assert_allclose(back.dir[:2], 0.0, atol=1e-12)
+
+
+def test_reversed_grin_eye_retraces_rays_and_keeps_its_power():
+    """Liou-Brennan (two GRIN gaps, decentred iris): forward to the retina, back through the
+    reversed system (GRIN polynomials re-expanded from the far end); rays return to their
+    entry points to 1e-9 mm, and the reversed eye has the same paraxial power."""
+    from vrr_clinic.optics.media import GradientIndex
+    from vrr_clinic.optics.system import reversed_grin, reversed_system
+
+    g = GradientIndex((1.368, 0.049057, -0.015427), b2=-0.001978)
+    r = reversed_grin(g, 1.59)
+    for z in (0.0, 0.4, 1.1, 1.59):   # the same index seen from the other end
+        assert r.axial_index(1.59 - z, 555.0) == pytest.approx(g.axial_index(z, 555.0),
+                                                                abs=1e-15)
+    sys_ = load_eye("liou-brennan", pupil_mm=4.0).system(555.0)
+    x = np.array([0.5, 1.0, -1.0, 0.1, 1.9])
+    y = np.array([0.2, -0.4, 0.9, 1.2, 0.0])
+    fwd = sys_.trace(RayBundle.collimated(x, y, -1.0, wavelength_nm=555.0))
+    assert (fwd.status == K.ALIVE).all()
+    rev = reversed_system(sys_, include_image=True)
+    assert isinstance(rev.interfaces[2].medium_after, GradientIndex)
+    p = fwd.pos.copy()
+    p[2] *= -1
+    d = -fwd.dir
+    d[2] *= -1
+    back = rev.trace(RayBundle(p - 1e-9 * d, d, 555.0))
+    assert (back.status == K.ALIVE).all()
+    np.testing.assert_allclose(back.pos[0], x, atol=1e-9)
+    np.testing.assert_allclose(back.pos[1], y, atol=1e-9)
+    np.testing.assert_allclose(back.dir[:2], 0.0, atol=1e-9)
+    assert rev.paraxial(555.0).power_D == pytest.approx(sys_.paraxial(555.0).power_D,
+                                                        rel=1e-6)

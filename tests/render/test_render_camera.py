@@ -164,12 +164,8 @@ def test_fisheye_barrel_distortion():
         fz = cam.path.image_z_mm
         d = np.stack([gx.ravel() - r, gy.ravel(), np.full(gx.size, cam.path.rear_z_mm - fz)])
         d /= np.linalg.norm(d, axis=0)
-        px = np.full(gx.size, r)
-        py = np.zeros(gx.size)
-        pz = np.full(gx.size, fz)
-        dx, dy, dz = (np.ascontiguousarray(v) for v in d)
-        stt = np.zeros(gx.size, np.uint8)
-        OP.trace_table_batch(cam.path.back, cam.path.grid, px, py, pz, dx, dy, dz, stt)
+        pos = np.stack([np.full(gx.size, r), np.zeros(gx.size), np.full(gx.size, fz)])
+        _, (dx, dy, dz), stt = OP.trace_back(cam.path, pos, d)
         ok = stt == 0
         assert ok.sum() > 10
         dirm = np.array([dx[ok].mean(), dy[ok].mean(), dz[ok].mean()])
@@ -196,10 +192,7 @@ def test_exit_pupil_bounds_are_conservative(dgauss1m):
     fz = cam.path.image_z_mm
     d = np.stack([ex - r, ey, np.full(n, cam.path.rear_z_mm - fz)])
     d /= np.linalg.norm(d, axis=0)
-    dx, dy, dz = (np.ascontiguousarray(v) for v in d)
-    stt = np.zeros(n, np.uint8)
-    OP.trace_table_batch(cam.path.back, cam.path.grid, r.copy(), np.zeros(n), np.full(n, fz),
-                         dx, dy, dz, stt)
+    _, _, stt = OP.trace_back(cam.path, np.stack([r, np.zeros(n), np.full(n, fz)]), d)
     ok = stt == 0
     assert 0.05 < ok.mean() < 0.9
     ib = np.minimum((r / rmax * nb).astype(int), nb - 1)
@@ -231,18 +224,22 @@ def test_backward_then_forward_returns_to_the_film(r_frac, u, v, eye):
     ex, ey = u * 0.6 * p.rear_sd_mm, v * 0.6 * p.rear_sd_mm
     d = np.array([ex - fx, ey, p.rear_z_mm - fz])
     d /= np.linalg.norm(d)
-    q = OP.trace_table(p.back, p.grid, fx, 0.0, fz, d[0], d[1], d[2])
+    # the per-ray function the render kernels call, backward from the film
+    q = OP.trace_back_one(*p.back, fx, 0.0, fz, d[0], d[1], d[2])
     if q[6] != 0:
         return
-    # reverse the exit ray, start it 100 mm out, trace forward to the image surface
+    # reverse the exit ray, start it 100 mm out, trace forward onto the image surface
     o = np.array(q[:3]) + 100.0 * np.array(q[3:6])
-    f = OP.trace_table(p.fwd, p.grid, o[0], o[1], o[2], -q[3], -q[4], -q[5])
+    f = OP.trace_fwd_one(*p.fwd, p.n_surfaces + 1, o[0], o[1], o[2], -q[3], -q[4], -q[5])
     assert f[6] == 0
-    t = OP.conic_hit(p.image_curvature, p.image_kk, f[0], f[1], f[2] - p.image_z_mm, f[3],
-                     f[4], f[5])
-    assert t >= 0
-    assert f[0] + t * f[3] == pytest.approx(fx, abs=1e-9)
-    assert f[1] + t * f[4] == pytest.approx(0.0, abs=1e-9)
+    assert f[0] == pytest.approx(fx, abs=1e-9)
+    assert f[1] == pytest.approx(0.0, abs=1e-9)
+    assert f[2] == pytest.approx(fz, abs=1e-9)
+    # and the batch path (core trace_kernel on the reversed system) agrees with it
+    bp, bd, bs = OP.trace_back(p, np.array([[fx], [0.0], [fz]]), d[:, None])
+    assert bs[0] == 0
+    np.testing.assert_allclose(bp[:, 0], q[:3], atol=1e-12)
+    np.testing.assert_allclose(bd[:, 0], q[3:6], atol=1e-12)
 
 
 _CAMS = {}
@@ -305,13 +302,30 @@ def test_bad_camera_input():
         make_camera("dgauss.50mm", focus_m=-1.0)
 
 
-def test_tabulated_surfaces_match_analytic(navarro4):
-    tab = camera_from_system(navarro4.system, 555.0, is_eye=True, tabulate=True,
+def test_general_sag_path_matches_analytic(navarro4):
+    # every conic traced through the kernel's Newton (general-sag) path, both directions
+    from vrr_clinic.optics import kernel as K
+
+    tab = camera_from_system(navarro4.system, 555.0, is_eye=True, general_sags=True,
                              eye=navarro4.eye)
-    assert np.count_nonzero(tab.path.fwd[:, OP.T_KIND] == 3.0) == 4
+    assert np.count_nonzero(tab.path.fwd[0] == K.K_COMPOSITE) == 4
+    assert np.count_nonzero(tab.path.back[0] == K.K_COMPOSITE) == 4
     r_a = rms_spot(*light_trace_point(navarro4, 1.0, (0, 0, 1), nside=128)[:2])[0]
     r_t = rms_spot(*light_trace_point(tab, 1.0, (0, 0, 1), nside=128)[:2])[0]
-    assert r_t == pytest.approx(r_a, rel=3e-3)
+    assert r_t == pytest.approx(r_a, rel=1e-6)
+    # backward: camera rays from the retina through the pupil
+    rng = np.random.default_rng(4)
+    fx = rng.uniform(-1.0, 1.0, 64)
+    pos = np.stack([fx, np.zeros(64), np.full(64, navarro4.path.image_z_mm)])
+    d = np.stack([rng.uniform(-1.5, 1.5, 64) - fx, rng.uniform(-1.5, 1.5, 64),
+                  np.full(64, navarro4.path.rear_z_mm - navarro4.path.image_z_mm)])
+    d /= np.linalg.norm(d, axis=0)
+    pa, da, sa = OP.trace_back(navarro4.path, pos, d)
+    pt, dt, stt = OP.trace_back(tab.path, pos, d)
+    assert (sa == 0).sum() > 32
+    np.testing.assert_array_equal(sa, stt)
+    np.testing.assert_allclose(pt[:, sa == 0], pa[:, sa == 0], atol=1e-9)
+    np.testing.assert_allclose(dt[:, sa == 0], da[:, sa == 0], atol=1e-9)
 
 
 def test_toric_cornea_matches_core_trace():
@@ -320,7 +334,9 @@ def test_toric_cornea_matches_core_trace():
 
     eye = load_eye("navarro", 0.0, 4.0).with_cornea(Biconic(7.72, 7.52, -0.26, -0.26, 0.0))
     cam = _eye_camera(eye, 555.0, True, None)
-    assert cam.path.fwd[0, OP.T_KIND] == 3.0 and not cam.path.symmetric
+    from vrr_clinic.optics import kernel as K
+
+    assert cam.path.fwd[0][0] == K.K_BICONIC and not cam.path.symmetric
     h, w, _ = light_trace_point(cam, 1.0, (0.0, 0.0, 1.0), nside=192)
     ok = np.isfinite(h[0])
     rng = np.random.default_rng(0)

@@ -315,8 +315,11 @@ def export_results(db: str | Path, output: str | Path, *, deidentify: bool = Fal
     if deidentify:
         key = load_key(key_file)
         i = cols.index("patient_id")
+        i_err, i_src = cols.index("error"), cols.index("source")
         for r in rows:
             r[i] = deidentify_id(r[i], key)
+            if r[i_err] and r[i_src]:  # error messages name the record's path: strip it
+                r[i_err] = str(r[i_err]).replace(str(r[i_src]), "<patient>")
         keep = [k for k, c in enumerate(cols) if c not in _DROP_DEID]
         cols = [cols[k] for k in keep]
         rows = [[r[k] for k in keep] for r in rows]

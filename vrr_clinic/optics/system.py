@@ -422,6 +422,20 @@ def _negated(surface: Surface) -> Surface:
     return Flipped(surface)
 
 
+def reversed_grin(medium: GradientIndex, length_mm: float) -> GradientIndex:
+    """A GRIN gap of ``length_mm`` seen from its other end: n(z') = n(length − z').
+
+    The axial polynomial is re-expanded about the far vertex,
+    a'_k = (−1)^k Σ_{j≥k} C(j, k) a_j L^(j−k); the radial terms, dispersion and step are kept.
+    """
+    a = list(medium.a)
+    new = []
+    for k in range(len(a)):
+        s = sum(math.comb(j, k) * a[j] * length_mm ** (j - k) for j in range(k, len(a)))
+        new.append((-1.0) ** k * s)
+    return replace(medium, a=tuple(new), name=medium.name + " (reversed)")
+
+
 def reversed_system(system: SequentialSystem, include_image: bool = False) -> SequentialSystem:
     """The system traced backwards (image side first), mirrored z → −z.
 
@@ -430,23 +444,27 @@ def reversed_system(system: SequentialSystem, include_image: bool = False) -> Se
     (x, y, −z) in the reversed frame. With ``include_image`` the original image surface
     becomes a plain first ``pass`` surface (the film / retina the rays start from).
     Any surface (general sags are wrapped in :class:`~vrr_clinic.optics.surfaces.Flipped`);
-    homogeneous media only (no GRIN).
+    gradient-index gaps are re-expressed from their other end (:func:`reversed_grin`);
+    object and image space must be homogeneous.
     """
     ifs = list(system.interfaces)
     image = None
     if ifs[-1].interaction == "image":
         image = ifs.pop()
     media = system.media()[: len(ifs) + 1]
-    if any(isinstance(m, GradientIndex) for m in media):
-        raise ValueError("reversing gradient-index media is not supported")
+    if isinstance(media[0], GradientIndex) or isinstance(media[-1], GradientIndex):
+        raise ValueError("reversing a gradient-index object or image space is not supported")
     zv = list(system.vertex_z_mm[: len(ifs)])
     m = len(ifs)
     out = []
     for j in range(m):
         src = ifs[m - 1 - j]
         thick = (zv[m - 1 - j] - zv[m - 2 - j]) if j < m - 1 else 0.0
+        med = media[m - 1 - j]
+        if isinstance(med, GradientIndex):
+            med = reversed_grin(med, thick)
         out.append(replace(src, surface=_negated(src.surface), thickness_mm=thick,
-                           medium_after=media[m - 1 - j],
+                           medium_after=med,
                            decenter_mm=src.decenter_mm,
                            tilt_deg=(-src.tilt_deg[0], -src.tilt_deg[1])))
     z_first = -zv[m - 1]

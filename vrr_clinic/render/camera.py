@@ -136,11 +136,15 @@ def make_camera(spec: str, *, eye_file: str | None = None, focus_m: float | None
 
 def camera_from_system(system, wavelength_nm: float, *, is_eye: bool = False,
                        name: str = "system", film_diag_mm: float = 35.0,
-                       tabulate: bool = False, eye=None) -> Camera:
+                       general_sags: bool = False, eye=None, tabulate: bool = False
+                       ) -> Camera:
     """Wrap any :class:`SequentialSystem` ending with an image surface as a camera
-    (``tabulate``: treat every curved surface as a tabulated sag, for testing)."""
+    (``general_sags``: trace every curved conic through the core kernel's general-sag
+    Newton path instead of its analytic quadratic, a second method for testing;
+    ``tabulate`` is its former name)."""
     return Camera(system, name, is_eye, float(wavelength_nm),
-                  OP.optics_path(system, wavelength_nm, tabulate=tabulate),
+                  OP.optics_path(system, wavelength_nm,
+                                 general_sags=general_sags or tabulate),
                   film_diag_mm=film_diag_mm, eye=eye)
 
 
@@ -165,10 +169,12 @@ def _eye_camera(eye, wl: float, curved_retina: bool, correction) -> Camera:
 
 
 @njit(cache=True, parallel=True)
-def _forward_kernel(Tf, G, img_c, img_k, img_z, img_sd, src, at_inf,
+def _forward_kernel(fk, fp, fa, fn, fg, stop, src, at_inf,
                     disk_z, disk_r, back_mm, nside, seed, hits, wts):
     """Rays from a point source (or a direction at infinity) through a disk on the plane
-    z = disk_z, stratified on an nside x nside grid mapped to the disk; record image hits."""
+    z = disk_z, stratified on an nside x nside grid mapped to the disk, traced by the core
+    kernel through the system (``fk..fg``: its packed arrays) onto the film / retina
+    (surfaces [0, stop), the image surface last); record image hits."""
     n = nside * nside
     for k in prange(n):
         kk = key(seed, k, 7)
@@ -209,18 +215,9 @@ def _forward_kernel(Tf, G, img_c, img_k, img_z, img_sd, src, at_inf,
             dx /= nn
             dy /= nn
             dz /= nn
-        qx, qy, qz, ex, ey, ez, st = OP.trace_table(Tf, G, px, py, pz, dx, dy, dz)
-        ok = st == OP.ALIVE
-        if ok:
-            t = OP.conic_hit(img_c, img_k, qx, qy, qz - img_z, ex, ey, ez)
-            if t < 0.0:
-                ok = False
-            else:
-                qx += t * ex
-                qy += t * ey
-                if qx * qx + qy * qy > img_sd * img_sd:
-                    ok = False
-        if ok:
+        qx, qy, qz, ex, ey, ez, st = OP.trace_fwd_one(fk, fp, fa, fn, fg, stop, px, py, pz,
+                                                      dx, dy, dz)
+        if st == OP.ALIVE:
             hits[0, k] = qx
             hits[1, k] = qy
             # weight: flux share of this ray (cos of the disk plane for a point source)
@@ -231,16 +228,18 @@ def _forward_kernel(Tf, G, img_c, img_k, img_z, img_sd, src, at_inf,
             wts[k] = 0.0
 
 
-def _forward_state(Tf, G, src, at_inf, disk_z, disk_r, back_mm, nside, seed):
+def _forward_state(path, src, at_inf, disk_z, disk_r, back_mm, nside, seed):
     """Forward-trace; return image-space positions+directions after the last surface."""
     n = nside * nside
     out = np.full((6, n), np.nan)
-    _forward_state_kernel(Tf, G, src, at_inf, disk_z, disk_r, back_mm, nside, seed, out)
+    _forward_state_kernel(*path.fwd, path.n_surfaces, src, at_inf, disk_z, disk_r, back_mm,
+                          nside, seed, out)
     return out
 
 
 @njit(cache=True, parallel=True)
-def _forward_state_kernel(Tf, G, src, at_inf, disk_z, disk_r, back_mm, nside, seed, out):
+def _forward_state_kernel(fk, fp, fa, fn, fg, stop, src, at_inf, disk_z, disk_r, back_mm,
+                          nside, seed, out):
     n = nside * nside
     for k in prange(n):
         kk = key(seed, k, 11)
@@ -264,7 +263,8 @@ def _forward_state_kernel(Tf, G, src, at_inf, disk_z, disk_r, back_mm, nside, se
             dx /= nn
             dy /= nn
             dz /= nn
-        qx, qy, qz, ex, ey, ez, st = OP.trace_table(Tf, G, px, py, pz, dx, dy, dz)
+        qx, qy, qz, ex, ey, ez, st = OP.trace_fwd_one(fk, fp, fa, fn, fg, stop, px, py, pz,
+                                                      dx, dy, dz)
         if st == OP.ALIVE:
             out[0, k] = qx
             out[1, k] = qy
@@ -302,8 +302,7 @@ def light_trace_point(cam: Camera, src_kind: float, src_xyz, nside: int = 256,
     disk_z, disk_r = _sampling_disk(cam)
     hits = np.empty((2, nside * nside))
     wts = np.empty(nside * nside)
-    _forward_kernel(p.fwd, p.grid, p.image_curvature, p.image_kk,
-                    p.image_z_mm, p.image_sd_mm, src, at_inf, disk_z,
+    _forward_kernel(*p.fwd, p.n_surfaces + 1, src, at_inf, disk_z,
                     disk_r, disk_z - p.front_z_mm + 5.0, nside, seed, hits, wts)
     area_mm2 = math.pi * disk_r ** 2
     n = nside * nside
@@ -395,7 +394,7 @@ def best_focus_z(cam: Camera, object_z_mm: float, nside: int = 64, seed: int = 3
     at_inf = not math.isfinite(object_z_mm)
     src = np.array([0.0, 0.0, 1.0]) if at_inf else np.array([0.0, 0.0, object_z_mm])
     disk_z, disk_r = _sampling_disk(cam)
-    st = _forward_state(p.fwd, p.grid, src, at_inf, disk_z, disk_r, disk_z - p.front_z_mm + 5.0,
+    st = _forward_state(p, src, at_inf, disk_z, disk_r, disk_z - p.front_z_mm + 5.0,
                         nside, seed)
     ok = np.all(np.isfinite(st), axis=0) & (st[5] > 0)
     if ok.sum() < 8:
@@ -491,8 +490,8 @@ def focus_eye(cam: Camera, src: str, focus_m: float, pupil_mm: float, curved_ret
 
 
 @njit(cache=True, parallel=True)
-def _bounds_kernel(B, G, img_c, img_k, img_z, rear_z, half, rmax, nbins, nrad, angles, grid, out,
-                   mask):
+def _bounds_kernel(bk, bp, ba, bn, bg, img_c, img_k, img_z, rear_z, half, rmax, nbins, nrad,
+                   angles, grid, out, mask):
     m = grid * grid
     cell = 2.0 * half / grid
     for b in prange(nbins):
@@ -530,7 +529,7 @@ def _bounds_kernel(B, G, img_c, img_k, img_z, rear_z, half, rmax, nbins, nrad, a
                     dy[q] = ddy / nn
                     dz[q] = ddz / nn
                     st[q] = 0
-                OP.trace_table_batch(B, G, px, py, pz, dx, dy, dz, st)
+                OP.trace_back_batch(bk, bp, ba, bn, bg, px, py, pz, dx, dy, dz, st)
                 for q in range(m):
                     if st[q] != OP.ALIVE:
                         continue
@@ -569,7 +568,7 @@ def exit_pupil_bounds(cam: Camera, rmax_mm: float, nbins: int = 64, grid: int = 
     out = np.zeros((nbins, 4))
     g1 = 32
     mask = np.zeros((nbins, g1, g1), np.uint8)
-    _bounds_kernel(p.back, p.grid, p.image_curvature, p.image_kk, p.image_z_mm,
+    _bounds_kernel(*p.back, p.image_curvature, p.image_kk, p.image_z_mm,
                    p.rear_z_mm, half, rmax_mm, nbins, nrad, angles, g1, out, mask)
     ok = out[:, 0] <= out[:, 1]
     if ok.any():
@@ -578,7 +577,7 @@ def exit_pupil_bounds(cam: Camera, rmax_mm: float, nbins: int = 64, grid: int = 
     # pass 2: the requested grid over that region only (fine cells: a tight mask)
     out = np.zeros((nbins, 4))
     mask = np.zeros((nbins, grid, grid), np.uint8)
-    _bounds_kernel(p.back, p.grid, p.image_curvature, p.image_kk, p.image_z_mm,
+    _bounds_kernel(*p.back, p.image_curvature, p.image_kk, p.image_z_mm,
                    p.rear_z_mm, half, rmax_mm, nbins, nrad, angles, grid, out, mask)
     empty = out[:, 0] > out[:, 1]
     out[empty] = 0.0
@@ -702,7 +701,8 @@ def _retina_from_tan(cam: Camera, tx: np.ndarray, ty: np.ndarray) -> np.ndarray:
 
 
 def _conic_hit_np(c: float, kk: float, oz: float, d: np.ndarray) -> np.ndarray:
-    """Vectorised :func:`optics_path.conic_hit` for rays from (0, 0, oz) (local frame)."""
+    """Nearest vertex-sheet hit t of rays from (0, 0, oz) (local frame) with the retina
+    conic, vectorised (the kernel's stable quadratic, for the film map only)."""
     if c == 0.0:
         return -oz / d[2]
     a = c * (d[0] ** 2 + d[1] ** 2 + kk * d[2] ** 2)
@@ -779,7 +779,7 @@ def render(cam: Camera, scene: Scene, *, width: int = 256, height: int = 256,
         scene.env_luminance > 0)
     if geometry:
         _render_kernel(np.ascontiguousarray(centers), np.ascontiguousarray(halfs),
-                       np.arange(n, dtype=np.int64), spp, seed, 0, p.back, p.grid,
+                       np.arange(n, dtype=np.int64), spp, seed, 0, *p.back,
                        p.image_curvature, p.image_kk, p.image_z_mm, p.rear_z_mm, pmask.cells,
                        pmask.offsets, pmask.half_mm, pmask.cell_mm, rmax, sym, n2, S, s_sum,
                        s_sum2, s_n, s_vig, s_hit)
@@ -801,8 +801,8 @@ def render(cam: Camera, scene: Scene, *, width: int = 256, height: int = 256,
                 an = np.zeros(sel.size, np.int64)
                 av = np.zeros(sel.size, np.int64)
                 ah = np.zeros(sel.size, np.int64)
-                _render_kernel(sub_c, sub_h, sel.astype(np.int64), spp, seed, 1, p.back,
-                               p.grid, p.image_curvature, p.image_kk, p.image_z_mm,
+                _render_kernel(sub_c, sub_h, sel.astype(np.int64), spp, seed, 1, *p.back,
+                               p.image_curvature, p.image_kk, p.image_z_mm,
                                p.rear_z_mm, pmask.cells, pmask.offsets, pmask.half_mm,
                                pmask.cell_mm, rmax, sym, n2, S, a1, a2, an, av, ah)
                 s_sum[sel] += a1
@@ -876,7 +876,7 @@ def render(cam: Camera, scene: Scene, *, width: int = 256, height: int = 256,
         "relative_stderr": float(np.sum(se) / max(np.sum(np.abs(mean)), 1e-300)),
         "accel": scene.accel, "primitives": scene.n_primitives,
         "film": fm.scale, "map": fm.kind, "mosaic": mosaic,
-        "optics": "render kernel (reversed system)",
+        "optics": "core trace kernel (reversed system)",
         "pupil_bounds_bins": int(bounds.shape[0]),
         "pupil_bounds_empty_bins": int(np.sum(bounds[:, 1] <= bounds[:, 0])),
         "points": point_stats,
@@ -889,14 +889,15 @@ def render(cam: Camera, scene: Scene, *, width: int = 256, height: int = 256,
 
 
 @njit(cache=True, parallel=True)
-def _render_kernel(centers, halfs, ids, nsamp, seed, pass_id, B, G, img_c, img_k, img_z, rear_z,
-                   cells, offs, half, cellmm, rmax, symmetric_rot, n2, S, out_sum, out_sum2,
+def _render_kernel(centers, halfs, ids, nsamp, seed, pass_id, bk, bp, ba, bn, bg, img_c, img_k,
+                   img_z, rear_z, cells, offs, half, cellmm, rmax, symmetric_rot, n2, S, out_sum, out_sum2,
                    out_n, out_vig, out_hit):
     """Trace ``nsamp`` camera rays for each pixel / receptor box (global ids ``ids``),
     accumulating irradiance sums, squared sums, counts, vignetted and scene-hit counts.
 
     Pixels are processed in chunks; each chunk's rays are generated into struct-of-arrays
-    buffers, traced through the optics surface by surface, then shaded."""
+    buffers, traced backward through the optics by the core kernel (reversed system
+    ``bk..bg``), then shaded."""
     npx = centers.shape[0]
     nb = offs.shape[0] - 1
     gridn = int(round(2.0 * half / cellmm))
@@ -997,7 +998,7 @@ def _render_kernel(centers, halfs, ids, nsamp, seed, pass_id, B, G, img_c, img_k
                         w[j] = cos_f * abs(ddz) * area / d2 * n2
                         st[j] = OP.ALIVE
                 j += 1
-        OP.trace_table_batch(B, G, px, py, pz, dx, dy, dz, st)
+        OP.trace_back_batch(bk, bp, ba, bn, bg, px, py, pz, dx, dy, dz, st)
         j = 0
         for p in range(p0, p1):
             s1 = 0.0
