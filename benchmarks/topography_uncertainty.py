@@ -71,9 +71,14 @@ def part_spread(dev, meridians, quality, repeats=8):
             est.append(o["result"]["simk_estimate"]["k2_D"])
             sd.append(o["k2_sd"])
         spread = float(np.std(est, ddof=1))
+        truth = o["truth_k2_D"]
+        bias = float(np.mean(est) - truth)
+        rmse = float(np.sqrt(np.mean((np.asarray(est) - truth) ** 2)))
         out.append({"kind": eye.kind, "repeats": repeats, "spread_k2_D": spread,
+                    "bias_k2_D": bias, "rmse_k2_D": rmse,
                     "reported_sd_k2_D": float(np.mean(sd)),
-                    "ratio": float(np.mean(sd) / spread)})
+                    "ratio": float(np.mean(sd) / spread),
+                    "ratio_to_rmse": float(np.mean(sd) / rmse)})
         print(out[-1], flush=True)
     return out
 

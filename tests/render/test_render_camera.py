@@ -225,12 +225,13 @@ def test_backward_then_forward_returns_to_the_film(r_frac, u, v, eye):
     d = np.array([ex - fx, ey, p.rear_z_mm - fz])
     d /= np.linalg.norm(d)
     # the per-ray function the render kernels call, backward from the film
-    q = OP.trace_back_one(*p.back, fx, 0.0, fz, d[0], d[1], d[2])
+    q = OP.trace_back_one(*p.back, fx, 0.0, fz, d[0], d[1], d[2], OP.no_record())
     if q[6] != 0:
         return
     # reverse the exit ray, start it 100 mm out, trace forward onto the image surface
     o = np.array(q[:3]) + 100.0 * np.array(q[3:6])
-    f = OP.trace_fwd_one(*p.fwd, p.n_surfaces + 1, o[0], o[1], o[2], -q[3], -q[4], -q[5])
+    f = OP.trace_fwd_one(*p.fwd, p.n_surfaces + 1, o[0], o[1], o[2], -q[3], -q[4], -q[5],
+                         OP.no_record())
     assert f[6] == 0
     assert f[0] == pytest.approx(fx, abs=1e-9)
     assert f[1] == pytest.approx(0.0, abs=1e-9)

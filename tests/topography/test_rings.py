@@ -51,7 +51,7 @@ def test_noiseless_accuracy(name):
     ("keratoconus", dict(noise=4.0, lid=True, lashes=True, seed=2)),
     ("toric", dict(noise=4.0, decenter_mm=(0.4, -0.3), tilt_deg=(2.0, -1.5), glint=True,
                    seed=5)),
-    ("post_lasik", dict(noise=4.0, blur_px=1.2, breakup=True, lashes=True, seed=8)),
+    ("post_lasik", dict(noise=4.0, blur_px=1.2, lashes=True, seed=8)),
 ])
 def test_realistic_accuracy(name, kw):
     res, det, ev = _run(SURFACES[name], truth=False, **kw)

@@ -366,5 +366,7 @@ def cohort_summary_pdf(db: str | Path, output: str | Path, *, deidentify: bool =
         key = load_key(key_file)
         for r in rows:
             r["patient_id"] = deidentify_id(r["patient_id"], key)
+            if r.get("error") and r.get("source"):
+                r["error"] = str(r["error"]).replace(str(r["source"]), "<patient>")
     write_cohort_report(output, rows)
     return {"output": str(output), "patients": len(rows)}

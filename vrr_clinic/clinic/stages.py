@@ -31,6 +31,7 @@ QUALITY: dict[str, dict] = {
     "draft": {
         "topo_knots_mm": (1.2, 0.6), "topo_meridians": 128, "map_step_mm": 0.1,
         "uncertainty_seconds": 3.0, "uncertainty_quality": "fast",
+        "uncertainty_draws": 150,
         "refract_stages": ((1024, 4.0), (4096, 2.0), (16384, 1.0)),
         "refract_global_evals": 60, "refract_local_evals": 40, "refract_report_rays": 50_000,
         "tf_rays": 8192, "tf_step_D": 0.1, "psf_rays": 50_000,
@@ -41,6 +42,7 @@ QUALITY: dict[str, dict] = {
     "standard": {
         "topo_knots_mm": (1.2, 0.6, 0.4), "topo_meridians": 256, "map_step_mm": 0.05,
         "uncertainty_seconds": 20.0, "uncertainty_quality": "standard",
+        "uncertainty_draws": None,
         "refract_stages": ((2048, 4.0), (8192, 2.0), (32768, 1.0)),
         "refract_global_evals": 150, "refract_local_evals": 80, "refract_report_rays": 200_000,
         "tf_rays": 32768, "tf_step_D": 0.05, "psf_rays": 200_000,
@@ -51,6 +53,7 @@ QUALITY: dict[str, dict] = {
     "high": {
         "topo_knots_mm": (1.2, 0.6, 0.4, 0.3), "topo_meridians": 360, "map_step_mm": 0.04,
         "uncertainty_seconds": 60.0, "uncertainty_quality": "high",
+        "uncertainty_draws": None,
         "refract_stages": ((4096, 4.0), (16384, 2.0), (65536, 1.0)),
         "refract_global_evals": 250, "refract_local_evals": 120,
         "refract_report_rays": 1_000_000,
@@ -74,7 +77,7 @@ STAGE_MODULES: dict[str, tuple[str, ...]] = {
 #: Which knobs each stage reads (so a change in one knob re-runs only its stage).
 STAGE_KNOBS: dict[str, tuple[str, ...]] = {
     "topography": ("topo_knots_mm", "topo_meridians", "map_step_mm", "uncertainty_seconds",
-                   "uncertainty_quality"),
+                   "uncertainty_quality", "uncertainty_draws"),
     "eye": (),
     "refraction": ("refract_stages", "refract_global_evals", "refract_local_evals",
                    "refract_report_rays", "tf_rays", "tf_step_D", "psf_rays"),
@@ -190,7 +193,8 @@ def stage_topography(topo_kind: str, topo_file: str, topo_format: str, device: s
             surface = rec.surface
             try:
                 u = fn(dev, edges, rec, quality=knobs["uncertainty_quality"], seed=0,
-                       time_budget_s=float(knobs["uncertainty_seconds"]))
+                       time_budget_s=float(knobs["uncertainty_seconds"]),
+                       draws=knobs.get("uncertainty_draws"))
                 keep = ("simk_ci95", "simk_sd", "simk_median", "p_keratoconus", "p_suspect",
                         "p_normal", "axis_suppressed", "indices_ci95", "apex_radius_mm",
                         "asphericity_Q")

@@ -176,6 +176,7 @@ def _forward_kernel(fk, fp, fa, fn, fg, stop, src, at_inf,
     kernel through the system (``fk..fg``: its packed arrays) onto the film / retina
     (surfaces [0, stop), the image surface last); record image hits."""
     n = nside * nside
+    rec = np.zeros((0, 3, 0))
     for k in prange(n):
         kk = key(seed, k, 7)
         i = k % nside
@@ -216,7 +217,7 @@ def _forward_kernel(fk, fp, fa, fn, fg, stop, src, at_inf,
             dy /= nn
             dz /= nn
         qx, qy, qz, ex, ey, ez, st = OP.trace_fwd_one(fk, fp, fa, fn, fg, stop, px, py, pz,
-                                                      dx, dy, dz)
+                                                      dx, dy, dz, rec)
         if st == OP.ALIVE:
             hits[0, k] = qx
             hits[1, k] = qy
@@ -241,6 +242,7 @@ def _forward_state(path, src, at_inf, disk_z, disk_r, back_mm, nside, seed):
 def _forward_state_kernel(fk, fp, fa, fn, fg, stop, src, at_inf, disk_z, disk_r, back_mm,
                           nside, seed, out):
     n = nside * nside
+    rec = np.zeros((0, 3, 0))
     for k in prange(n):
         kk = key(seed, k, 11)
         a = ((k % nside) + uniform(kk, 0)) / nside
@@ -264,7 +266,7 @@ def _forward_state_kernel(fk, fp, fa, fn, fg, stop, src, at_inf, disk_z, disk_r,
             dy /= nn
             dz /= nn
         qx, qy, qz, ex, ey, ez, st = OP.trace_fwd_one(fk, fp, fa, fn, fg, stop, px, py, pz,
-                                                      dx, dy, dz)
+                                                      dx, dy, dz, rec)
         if st == OP.ALIVE:
             out[0, k] = qx
             out[1, k] = qy
@@ -890,8 +892,8 @@ def render(cam: Camera, scene: Scene, *, width: int = 256, height: int = 256,
 
 @njit(cache=True, parallel=True)
 def _render_kernel(centers, halfs, ids, nsamp, seed, pass_id, bk, bp, ba, bn, bg, img_c, img_k,
-                   img_z, rear_z, cells, offs, half, cellmm, rmax, symmetric_rot, n2, S, out_sum, out_sum2,
-                   out_n, out_vig, out_hit):
+                   img_z, rear_z, cells, offs, half, cellmm, rmax, symmetric_rot, n2, S,
+                   out_sum, out_sum2, out_n, out_vig, out_hit):
     """Trace ``nsamp`` camera rays for each pixel / receptor box (global ids ``ids``),
     accumulating irradiance sums, squared sums, counts, vignetted and scene-hit counts.
 

@@ -38,8 +38,12 @@ VIGNETTED = K.VIGNETTED
 TIR = K.TIR
 FAILED = K.FAILED
 
-#: no per-surface hit record (the kernel's ``rec`` argument)
-_NOREC = np.zeros((0, 3, 0))
+
+
+def no_record() -> np.ndarray:
+    """The kernel's ``rec`` argument for "no per-surface hit record" (numba kernels build
+    theirs with ``np.zeros((0, 3, 0))``; it must be a writable array)."""
+    return np.zeros((0, 3, 0))
 
 
 # ======================================================================================
@@ -47,14 +51,15 @@ _NOREC = np.zeros((0, 3, 0))
 
 
 @njit(cache=True)
-def trace_back_one(kinds, params, aux, n_med, grin, px, py, pz, dx, dy, dz):
+def trace_back_one(kinds, params, aux, n_med, grin, px, py, pz, dx, dy, dz, rec):
     """Trace one camera ray (camera frame) backward through the reversed system.
 
     Returns (px, py, pz, dx, dy, dz, status) in the camera frame; a non-finite result
-    becomes ``FAILED``; a stopped ray keeps the state it had where it stopped."""
+    becomes ``FAILED``; a stopped ray keeps the state it had where it stopped. ``rec``:
+    ``np.zeros((0, 3, 0))``."""
     qx, qy, qz, ex, ey, ez, _, st = K.trace_ray(kinds, params, aux, n_med, grin, 0,
                                                 kinds.shape[0], px, py, -pz, dx, dy, -dz,
-                                                0.0, _NOREC, 0)
+                                                0.0, rec, 0)
     if not (math.isfinite(qx) and math.isfinite(qy) and math.isfinite(qz)
             and math.isfinite(ex) and math.isfinite(ey) and math.isfinite(ez)):
         return px, py, pz, dx, dy, dz, FAILED
@@ -65,20 +70,21 @@ def trace_back_one(kinds, params, aux, n_med, grin, px, py, pz, dx, dy, dz):
 def trace_back_batch(kinds, params, aux, n_med, grin, px, py, pz, dx, dy, dz, st):
     """:func:`trace_back_one` over struct-of-arrays buffers, in place; only rays with
     ``st == ALIVE`` are traced."""
+    rec = np.zeros((0, 3, 0))
     for i in range(px.shape[0]):
         if st[i] != ALIVE:
             continue
         r = trace_back_one(kinds, params, aux, n_med, grin, px[i], py[i], pz[i], dx[i], dy[i],
-                           dz[i])
+                           dz[i], rec)
         px[i], py[i], pz[i], dx[i], dy[i], dz[i], st[i] = r
 
 
 @njit(cache=True)
-def trace_fwd_one(kinds, params, aux, n_med, grin, stop, px, py, pz, dx, dy, dz):
+def trace_fwd_one(kinds, params, aux, n_med, grin, stop, px, py, pz, dx, dy, dz, rec):
     """Trace one ray forward through surfaces [0, stop) of the camera system (``stop`` =
     all surfaces including the image: the ray ends on the film / retina)."""
     qx, qy, qz, ex, ey, ez, _, st = K.trace_ray(kinds, params, aux, n_med, grin, 0, stop,
-                                                px, py, pz, dx, dy, dz, 0.0, _NOREC, 0)
+                                                px, py, pz, dx, dy, dz, 0.0, rec, 0)
     if not (math.isfinite(qx) and math.isfinite(qy) and math.isfinite(qz)
             and math.isfinite(ex) and math.isfinite(ey) and math.isfinite(ez)):
         return px, py, pz, dx, dy, dz, FAILED
@@ -96,7 +102,7 @@ def trace_back(path: OpticsPath, pos: np.ndarray, dirs: np.ndarray):
     d[2] *= -1.0
     n = p.shape[1]
     st = np.zeros(n, np.uint8)
-    K.trace_kernel(*path.back, 0, path.back[0].shape[0], p, d, np.zeros(n), st, _NOREC)
+    K.trace_kernel(*path.back, 0, path.back[0].shape[0], p, d, np.zeros(n), st, no_record())
     p[2] *= -1.0
     d[2] *= -1.0
     return p, d, st
@@ -111,7 +117,7 @@ def trace_forward(path: OpticsPath, pos: np.ndarray, dirs: np.ndarray,
     n = p.shape[1]
     st = np.zeros(n, np.uint8)
     stop = path.n_surfaces + (1 if to_image else 0)
-    K.trace_kernel(*path.fwd, 0, stop, p, d, np.zeros(n), st, _NOREC)
+    K.trace_kernel(*path.fwd, 0, stop, p, d, np.zeros(n), st, no_record())
     return p, d, st
 
 
@@ -219,6 +225,8 @@ def optics_path(system, wavelength_nm: float, general_sags: bool = False) -> Opt
             return False
         if isinstance(s, SF.IdealLens):
             return s.power_xy_D == 0.0 and s.power_xx_D == s.power_yy_D
+        if isinstance(s, SF.CompositeSag):   # a conic traced as a general sag
+            return isinstance(s.base, SF.Conic) and not s.zernike and not s.bumps
         return isinstance(s, (SF.Plane, SF.Conic))
 
     symmetric = all(symmetric_surface(i) for i in ifs[:-1])

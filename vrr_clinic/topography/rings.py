@@ -348,10 +348,11 @@ def _circ_median(R: np.ndarray, half: int, min_count: int = 3,
     return out
 
 
-def _seed(cand: _Candidates, K: int, pol0: int, r_min: float) -> np.ndarray:
+def _seed(cand: _Candidates, K: int, pol0: int, r_min: float,
+          spacing_exp: float = 0.0) -> np.ndarray:
     """Clean-prefix numbering per meridian: alternating polarity and regular spacing."""
     R = np.full((K, cand.r.shape[0]), np.nan)
-    seed_prefix(cand.r, cand.pol, cand.cnt, K, pol0, r_min, R)
+    seed_prefix(cand.r, cand.pol, cand.cnt, K, pol0, r_min, float(spacing_exp), R)
     return R
 
 
@@ -422,9 +423,10 @@ def _spacing_check(R: np.ndarray, half: int) -> np.ndarray:
     return out
 
 
-def _number_rings(cand: _Candidates, K: int, polk: np.ndarray, r_min: float, M: int):
+def _number_rings(cand: _Candidates, K: int, polk: np.ndarray, r_min: float, M: int,
+                  spacing_exp: float = 0.0):
     half = max(2, M // 64)
-    R0 = _seed(cand, K, int(polk[0]), r_min)
+    R0 = _seed(cand, K, int(polk[0]), r_min, spacing_exp)
     # robustify the seeds: drop seeds far from the angular median
     med = _circ_median(R0, half)
     if np.isfinite(med).any():
@@ -475,7 +477,6 @@ def detect_rings(image, device: Device | str | None = None, n_meridians: int = 2
     1.0 px, 0.8 px when rings are dense); ``center_px``: skip the centre search;
     ``r_max_px``: largest radius searched (default: the image border).
     """
-    import cv2
 
     t0 = time.perf_counter()
     dev = load_device(device)
@@ -506,48 +507,24 @@ def detect_rings(image, device: Device | str | None = None, n_meridians: int = 2
         r_ring_max = float(exp_r[-1])
     except ValueError:
         spacing_exp, r_ring_max = 8.0, 0.4 * min(H, W)
+    starts = []
     if center_px is not None:
-        c = center_px
+        starts.append(center_px)
     else:
-        c = _coarse_center(gray, spacing_exp, r_ring_max)
+        c0 = _coarse_center(gray, spacing_exp, r_ring_max)
         r0_exp = float(exp_r[0]) if "exp_r" in locals() else 2 * spacing_exp
-        hc = _hole_center(gray, c, r0_exp, spacing_exp)
+        hc = _hole_center(gray, c0, r0_exp, spacing_exp)
         if hc is not None:
-            c = hc
-    r_min = 2.0
+            starts.append(hc)
+        if hc is None or math.hypot(hc[0] - c0[0], hc[1] - c0[1]) > 2.0:
+            starts.append(c0)  # the two disagree: try both, keep the better detection
+    sg = sigma_px if sigma_px is not None else 1.0
     det = None
-    n_iter = 6
-    for it in range(n_iter):
-        cx, cy = float(c[0]), float(c[1])
-        rmax = r_max_px or max(math.hypot(max(cx, W - cx), max(cy, H - cy)), 8.0)
-        n_r = int(rmax / dr_px)
-        P, valid, r = _polar(gray, (cx, cy), angles, r_min, dr_px, n_r)
-        satp = cv2.remap(sat.astype(np.float32), *_polar_maps((cx, cy), angles, r),
-                         cv2.INTER_NEAREST) > 0.5
-        sg = sigma_px if sigma_px is not None else 1.0
-        cand, nd = _edges(P, valid, r, dr_px, sg, noise, satp)
-        Rk, Sk, Qk, res = _number_rings(cand, K, polk, r_min + 1.0, n_meridians)
-        Rk = _reject_disturbed_bands(P, valid, r_min, dr_px, Rk, polk, sg, n_meridians)
-        Sk = np.where(np.isfinite(Rk), Sk, np.nan)
-        det = (cx, cy, Rk, Sk, Qk, res)
-        if center_px is not None or it == n_iter - 1:
-            break
-        # refine: centre of a circle through the innermost edge (fall back: next edges)
-        newc = None
-        for k in range(min(3, K)):
-            ok = np.isfinite(Rk[k])
-            if ok.sum() >= max(8, n_meridians // 4):
-                xs = cx + Rk[k, ok] * np.cos(angles[ok])
-                ys = cy - Rk[k, ok] * np.sin(angles[ok])
-                fx, fy, _ = _fit_circle(xs, ys)
-                if np.isfinite(fx):
-                    newc = (fx, fy)
-                break
-        if newc is None:
-            break
-        if math.hypot(newc[0] - cx, newc[1] - cy) < 0.05:
-            break
-        c = newc
+    for c in starts:
+        d = _detect_from(gray, sat, c, angles, dr_px, sg, noise, K, polk, spacing_exp,
+                         r_max_px, refine=center_px is None)
+        if det is None or np.isfinite(d[2]).sum() > np.isfinite(det[2]).sum():
+            det = d
     cx, cy, Rk, Sk, Qk, res = det
     found = np.isfinite(Rk)
     spacing = np.nanmedian(np.abs(np.diff(Rk, axis=0))) if found.sum() > 2 else 1.0
@@ -561,6 +538,57 @@ def detect_rings(image, device: Device | str | None = None, n_meridians: int = 2
         polarity=polk.copy(), image_size_px=(W, H), noise_sigma=noise,
         seconds=time.perf_counter() - t0, device_name=dev.name,
     )
+
+
+def _detect_from(gray, sat, c, angles, dr_px, sg, noise, K, polk, spacing_exp, r_max_px,
+                 refine: bool, n_iter: int = 6):
+    """Polar sampling, edges, numbering and rejection around ``c``; with ``refine`` the
+    centre is moved to the centre of a circle fitted to the innermost edge and the
+    detection repeated (up to ``n_iter`` times, until it moves < 0.05 px)."""
+    import cv2
+
+    H, W = gray.shape
+    n_meridians = angles.size
+    r_min = 2.0
+    det = None
+    for it in range(n_iter):
+        cx, cy = float(c[0]), float(c[1])
+        rmax = r_max_px or max(math.hypot(max(cx, W - cx), max(cy, H - cy)), 8.0)
+        n_r = int(rmax / dr_px)
+        P, valid, r = _polar(gray, (cx, cy), angles, r_min, dr_px, n_r)
+        satp = cv2.remap(sat.astype(np.float32), *_polar_maps((cx, cy), angles, r),
+                         cv2.INTER_NEAREST) > 0.5
+        cand, nd = _edges(P, valid, r, dr_px, sg, noise, satp)
+        Rk, Sk, Qk, res = _number_rings(cand, K, polk, r_min + 1.0, n_meridians,
+                                        spacing_exp)
+        Rk = _reject_disturbed_bands(P, valid, r_min, dr_px, Rk, polk, sg, n_meridians)
+        Sk = np.where(np.isfinite(Rk), Sk, np.nan)
+        cur = (cx, cy, Rk, Sk, Qk, res)
+        if det is not None and np.isfinite(Rk).sum() < np.isfinite(det[2]).sum():
+            break  # the move made the detection worse: keep the previous one
+        det = cur
+        if not refine or it == n_iter - 1:
+            break
+        # refine: median of the centres of circles fitted to the three innermost edges
+        cs = []
+        for k in range(min(3, K)):
+            ok = np.isfinite(Rk[k])
+            if ok.sum() >= max(8, n_meridians // 4):
+                xs = cx + Rk[k, ok] * np.cos(angles[ok])
+                ys = cy - Rk[k, ok] * np.sin(angles[ok])
+                fx, fy, _ = _fit_circle(xs, ys)
+                if np.isfinite(fx):
+                    cs.append((fx, fy))
+        if not cs:
+            break
+        newc = (float(np.median([q[0] for q in cs])), float(np.median([q[1] for q in cs])))
+        if len(cs) >= 2:  # the innermost edge alone defines the reflex best when consistent
+            if math.hypot(cs[0][0] - newc[0], cs[0][1] - newc[1]) < 0.5:
+                newc = cs[0]
+        if math.hypot(newc[0] - cx, newc[1] - cy) < 0.05:
+            break
+        c = newc
+    return det
 
 
 def _reject_disturbed_bands(P, valid, r0, dr, R, polk, sigma_px, M):

@@ -94,8 +94,11 @@ def edge_peaks(D, valid, thr, rel, win, out_j, out_off, out_val, out_curv):
 
 
 @njit(cache=True)
-def seed_prefix(cr, cp, cnt, K, pol0, r_min, out):
-    """Clean-prefix numbering per meridian (see rings._seed); ``out`` (K, M) NaN-filled."""
+def seed_prefix(cr, cp, cnt, K, pol0, r_min, sp_exp, out):
+    """Clean-prefix numbering per meridian (see rings._seed); ``out`` (K, M) NaN-filled.
+
+    The first two gaps must lie within [0.4, 2.0] x ``sp_exp`` (the device's expected edge
+    spacing); later gaps within [0.55, 1.7] x the median of the previous gaps."""
     M = cr.shape[0]
     seq = np.empty(K, dtype=np.int64)
     for m in range(M):
@@ -115,6 +118,8 @@ def seed_prefix(cr, cp, cnt, K, pol0, r_min, out):
             if cp[m, i] != want:
                 break
             gap = cr[m, i] - cr[m, seq[ns - 1]]
+            if ns < 3 and sp_exp > 0.0 and (gap < 0.4 * sp_exp or gap > 2.0 * sp_exp):
+                break
             if ns >= 3:
                 # median of the previous spacings
                 d = np.empty(ns - 1)

@@ -31,7 +31,7 @@ from .uncertainty_model import GEOMETRIC_NUISANCES, LinearModel, NuisancePrior, 
 #: quality knob: emcee walkers and steps, posterior draws propagated, conic-fit draws
 QUALITY = {
     "fast": {"walkers": 16, "steps": 1500, "draws": 400, "conic_draws": 30},
-    "standard": {"walkers": 24, "steps": 3000, "draws": 1000, "conic_draws": 60},
+    "standard": {"walkers": 24, "steps": 3600, "draws": 1000, "conic_draws": 60},
     "high": {"walkers": 32, "steps": 8000, "draws": 3000, "conic_draws": 300},
 }
 
@@ -175,14 +175,16 @@ def _ci(v: np.ndarray, level: float = 0.95) -> list[float]:
 
 def _ci_basic(v: np.ndarray, estimate: float, level: float = 0.95,
               floor: float | None = None) -> list[float]:
-    """Bias-corrected interval of a nonlinear summary: the posterior draws' offsets from the
-    point estimate, reflected about it ([2 est - q_hi, 2 est - q_lo], the basic parametric
-    bootstrap interval). K2 = max over meridians (K1, cylinder likewise) is biased away from
+    """Bias-robust interval of a nonlinear summary: the union of the percentile interval and
+    the posterior draws' offsets from the point estimate reflected about it ([2 est - q_hi,
+    2 est - q_lo], the basic parametric bootstrap interval). K2 = max over meridians (K1, cylinder likewise) is biased away from
     the truth by the noise (the Rician bias of a cylinder magnitude): the estimate carries it
     once and the draws, scattered about the estimate, carry it again; the reflection cancels
     it to first order and leaves symmetric intervals unchanged."""
     lo, hi = _ci(v, level)
-    out = [2 * estimate - hi, 2 * estimate - lo]
+    # the union with the plain percentile interval: for a near-sphere the axis jitter pushes
+    # K1 the other way (towards the mean power), and the reflection alone then under-covers
+    out = [min(2 * estimate - hi, lo), max(2 * estimate - lo, hi)]
     if floor is not None:
         out = [max(out[0], floor), max(out[1], floor)]
     return [float(out[0]), float(out[1])]
@@ -299,6 +301,8 @@ def analyze_uncertainty(device, edges, recon, *, quality: str = "standard", seed
                       "k2_D": _ci_basic(sk["k2_D"], point["k2_D"]),
                       "k2_axis_deg": [0.0, 180.0] if suppressed else axis_c,
                       "cyl_D": _ci_basic(sk["cyl_D"], point["cyl_D"], floor=0.0)},
+        "simk_ci95_percentile": {"k1_D": _ci(sk["k1_D"]), "k2_D": _ci(sk["k2_D"]),
+                                 "cyl_D": _ci(sk["cyl_D"])},
         "simk_estimate": {k: float(point[k]) for k in ("k1_D", "k1_axis_deg", "k2_D",
                                                        "k2_axis_deg", "cyl_D")},
         "simk_sd": {"k1_D": float(np.std(sk["k1_D"], ddof=1)),
