@@ -39,13 +39,13 @@ SAMPLES: dict[str, tuple[str, dict]] = {
         dict(id="SMP-0103", age_years=52, sex="M", eye="OD", date="2026-10-20",
              photopic=3.0, mesopic=5.0, manifest=(2.5, 0.0, 0), axial_length_mm=None)),
     "keratoconus-mild": (
-        "apex_radius_mm = 7.50\nconic = -0.35\n\n[[surface.bump]]\nheight_um = 18.0\n"
-        "center_mm = [0.3, -0.9]\nsigma_mm = 1.0\n",
+        "apex_radius_mm = 7.50\nconic = -0.35\n\n[[surface.bump]]\nheight_um = 15.0\n"
+        "center_mm = [0.3, -1.3]\nsigma_mm = 1.3\n",
         dict(id="SMP-0104", age_years=23, sex="M", eye="OD", date="2026-10-21",
              photopic=3.5, mesopic=6.5, manifest=(-1.0, -1.0, 160), axial_length_mm=24.3)),
     "keratoconus-advanced": (
-        "apex_radius_mm = 7.10\nconic = -0.6\n\n[[surface.bump]]\nheight_um = 45.0\n"
-        "center_mm = [0.4, -1.2]\nsigma_mm = 0.9\n",
+        "apex_radius_mm = 7.10\nconic = -0.6\n\n[[surface.bump]]\nheight_um = 60.0\n"
+        "center_mm = [0.3, -1.6]\nsigma_mm = 1.4\n",
         dict(id="SMP-0105", age_years=26, sex="F", eye="OS", date="2026-10-23",
              photopic=3.5, mesopic=6.5, manifest=(-4.0, -3.5, 150), axial_length_mm=24.8)),
     "post-lasik": (

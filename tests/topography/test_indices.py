@@ -78,3 +78,15 @@ def test_cone_apex_on_gaussian_bump():
 
     a = ix.cone_apex(Cone())
     assert np.hypot(a["x_mm"] - 0.5, a["y_mm"] + 1.2) < 0.15
+
+
+def test_srax_alone_needs_a_bowtie():
+    """SRAX > 21° makes a cornea 'suspect' only when the Sim-K cylinder is >= 0.5 D: a
+    near-spherical cornea has no bowtie, so its skew angle is noise (same rule as the axis
+    interval, which clinicians suppress under 0.5 D)."""
+    from vrr_clinic.topography.indices import classify
+
+    assert classify(43.0, 0.1, 60.0, 5.0, ast_D=0.1) == "normal"
+    assert classify(43.0, 0.1, 60.0, 5.0, ast_D=1.0) == "suspect"
+    assert classify(43.0, 0.1, 60.0, 5.0) == "suspect"  # cylinder unknown: the cut-off as is
+    assert classify(43.0, 2.0, 5.0, 5.0, ast_D=0.1) == "keratoconus"  # I-S > 1.8 D

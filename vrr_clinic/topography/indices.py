@@ -12,8 +12,9 @@ Rabinowitz & Rasheed 1999), all on the axial power map (337.5 / R_ax):
   horizontal): 0 for a straight bowtie, 0-90 deg; 0 when the ring's power varies by < 0.05 D;
 * KISA% = K x (I-S) x AST x SRAX x 100/300 with K = central K and AST = Sim-K cylinder;
 * classification: "keratoconus" if KISA% >= 100 or I-S > 1.8 D or (central K > 48.7 D and
-  I-S > 1.4 D); "suspect" if any of central K > 47.2 D, I-S > 1.4 D, SRAX > 21 deg,
-  KISA% >= 60; otherwise "normal".
+  I-S > 1.4 D); "suspect" if any of central K > 47.2 D, I-S > 1.4 D, SRAX > 21 deg (only
+  when the Sim-K cylinder is >= 0.5 D: without a bowtie SRAX is undefined), KISA% >= 60;
+  otherwise "normal".
 """
 
 from __future__ import annotations
@@ -158,9 +159,21 @@ def kisa(central_k_D: float, i_s_D: float, ast_D: float, srax_deg: float) -> flo
     return float(central_k_D * i_s_D * ast_D * srax_deg * 100.0 / 300.0)
 
 
-def classify(central_k_D: float, i_s_D: float, srax_deg: float, kisa_pct: float) -> str:
+#: below this Sim-K cylinder the bowtie (and so SRAX) is undefined: SRAX is not used alone
+SRAX_MIN_CYL_D = 0.5
+
+
+def classify(central_k_D: float, i_s_D: float, srax_deg: float, kisa_pct: float,
+             ast_D: float | None = None) -> str:
+    """normal / suspect / keratoconus from the clinical cut-offs. SRAX counts on its own only
+    when the Sim-K cylinder ``ast_D`` is at least 0.5 D (a near-spherical cornea has no
+    bowtie, so its skew is noise); it always enters through KISA%."""
+
     def gt(v, t):
         return bool(np.isfinite(v) and v > t)
+
+    if ast_D is not None and np.isfinite(ast_D) and ast_D < SRAX_MIN_CYL_D:
+        srax_deg = float("nan")
 
     if (np.isfinite(kisa_pct) and kisa_pct >= 100) or gt(i_s_D, 1.8) or (
             gt(central_k_D, 48.7) and gt(i_s_D, 1.4)):
@@ -190,6 +203,6 @@ def summarize(surface, conic_zone_mm: float = 8.0) -> dict:
         "asphericity_Q": cf["asphericity_Q"],
         "conic_zone_mm": conic_zone_mm,
         "indices": {"central_k_D": ck, "i_s_D": i_s, "srax_deg": sr, "kisa_pct": ks},
-        "classification": classify(ck, i_s, sr, ks),
+        "classification": classify(ck, i_s, sr, ks, sk["cyl_D"]),
         "cone_apex": cone_apex(surface),
     }
