@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, replace
+from functools import lru_cache
 
 import numpy as np
 
@@ -110,8 +111,22 @@ class Paraxial:
         return out
 
 
+@lru_cache(maxsize=256)
+def _grin_paraxial_matrix_cached(g: GradientIndex, length_mm: float, wavelength_nm: float,
+                                 steps: int) -> tuple:
+    m = _grin_paraxial_integrate(g, length_mm, wavelength_nm, steps)
+    return tuple(m.ravel())
+
+
 def _grin_paraxial_matrix(g: GradientIndex, length_mm: float, wavelength_nm: float,
                           steps: int = 4000) -> np.ndarray:
+    """Paraxial transfer matrix of a GRIN gap (memoised: the media are immutable)."""
+    return np.array(_grin_paraxial_matrix_cached(g, float(length_mm), float(wavelength_nm),
+                                                 steps)).reshape(2, 2)
+
+
+def _grin_paraxial_integrate(g: GradientIndex, length_mm: float, wavelength_nm: float,
+                             steps: int) -> np.ndarray:
     """Paraxial transfer matrix of a GRIN gap: y' = w/n0(z), w' = 2 b2 y (RK4 on the matrix)."""
     def deriv(z: float, m: np.ndarray) -> np.ndarray:
         n0 = g.axial_index(z, wavelength_nm)
