@@ -12,7 +12,7 @@ import os
 import platform
 from pathlib import Path
 
-ORDER = ["optics-trace", "optics-peer", "psf-refraction", "topography-rings",
+ORDER = ["optics-trace", "optics-optiland", "psf-refraction", "topography-rings",
          "topography-analysis", "topography-uncertainty", "vision", "render", "clinic"]
 
 HEADER = """# Benchmarks
@@ -27,6 +27,16 @@ command; this page is assembled by `python benchmarks/assemble_report.py` from
 """
 
 
+def _demote(text: str) -> str:
+    """Add one '#' to every markdown heading outside fenced code blocks."""
+    out, fenced = [], False
+    for ln in text.splitlines():
+        if ln.lstrip().startswith("```"):
+            fenced = not fenced
+        out.append("#" + ln if (ln.startswith("#") and not fenced) else ln)
+    return "\n".join(out)
+
+
 def main() -> None:
     root = Path(__file__).resolve().parent.parent
     frag_dir = root / "docs" / "bench"
@@ -37,6 +47,8 @@ def main() -> None:
         text = frags[n].read_text(encoding="utf-8").strip()
         # images in fragments are referenced relative to docs/bench/ or docs/
         text = text.replace("](../", "](")
+        if text.startswith("# "):  # a fragment with its own title: one level down
+            text = _demote(text)
         parts.append(text + "\n")
     (root / "docs" / "benchmarks.md").write_text("\n".join(parts), encoding="utf-8")
     print(f"docs/benchmarks.md: {len(names)} sections")

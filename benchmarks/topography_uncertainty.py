@@ -29,7 +29,14 @@ def part_coverage(dev, n_eyes, meridians, quality, seed=0):
     for i in range(n_eyes):
         eye = synthetic_eye(i, seed=seed)
         o = study_eye(eye, dev, quality=quality, seed=i, n_meridians=meridians)
-        o.pop("result")
+        res = o.pop("result")
+        # the three interval constructions (percentile, reflected, their union = reported)
+        est = res["simk_estimate"]
+        for key, tk in (("k1_D", "truth_k1_D"), ("k2_D", "truth_k2_D")):
+            lo, hi = res["simk_ci95_percentile"][key]
+            b = (2 * est[key] - hi, 2 * est[key] - lo)
+            o[f"{key[:2]}_in_percentile"] = bool(lo <= o[tk] <= hi)
+            o[f"{key[:2]}_in_reflected"] = bool(b[0] <= o[tk] <= b[1])
         rows.append(o)
         print(f"[{i}] {o['kind']:<12} k1 {o['k1_in']!s:5} k2 {o['k2_in']!s:5} "
               f"axis {o.get('axis_in')!s:5} elev {np.mean(o['elev_in']):.2f} "
@@ -45,6 +52,10 @@ def part_coverage(dev, n_eyes, meridians, quality, seed=0):
                "coverage_axis": float(np.mean(ax)) if ax else None, "n_axis": len(ax),
                "coverage_elevation": float(np.mean(el)), "n_elevation": int(el.size),
                "seconds_median": float(np.median(t)), "seconds_max": float(np.max(t)),
+               "coverage_k1_percentile": float(np.mean([r["k1_in_percentile"] for r in rows])),
+               "coverage_k2_percentile": float(np.mean([r["k2_in_percentile"] for r in rows])),
+               "coverage_k1_reflected": float(np.mean([r["k1_in_reflected"] for r in rows])),
+               "coverage_k2_reflected": float(np.mean([r["k2_in_reflected"] for r in rows])),
                "ess_min": float(min(r["ess"] for r in rows)),
                "ess_median": float(np.median([r["ess"] for r in rows])),
                "by_kind": {}}

@@ -266,3 +266,27 @@ def test_reversed_grin_eye_retraces_rays_and_keeps_its_power():
     np.testing.assert_allclose(back.dir[:2], 0.0, atol=1e-9)
     assert rev.paraxial(555.0).power_D == pytest.approx(sys_.paraxial(555.0).power_D,
                                                         rel=1e-6)
+
+
+def test_quadric_fast_path_equals_the_general_kernel():
+    """Systems of untilted conics and planes take a surface-outer fast path; it must give
+    bit-identical positions, directions, optical paths and statuses (incl. vignetting)."""
+    from vrr_clinic.optics.lenses import load_lens
+    from vrr_clinic.optics.sampling import disk_points
+
+    rec = np.zeros((0, 3, 0))
+    for sys_, wl, z0, rad in ((load_eye("escudero-sanz", pupil_mm=6.0).system(543.0), 543.0,
+                               -1.0, 3.2), (load_lens("dgauss.50mm"), 587.6, -10.0, 13.0)):
+        kinds, params, aux, n_med, grin = sys_.pack(wl)
+        ns = len(sys_.interfaces)
+        assert K.quadric_only(kinds, params, grin, 0, ns)
+        x, y = disk_points(5000, rad)
+        b = RayBundle.collimated(x, y, z0, field_deg=(3.0, -2.0), wavelength_nm=wl)
+        g = b.copy()
+        K._trace_serial(kinds, params, aux, n_med, grin, 0, ns, g.pos, g.dir, g.opl_mm,
+                        g.status, rec)
+        f = b.copy()
+        K._quadric_serial(kinds, params, n_med, 0, ns, f.pos, f.dir, f.opl_mm, f.status)
+        assert (f.status == g.status).all() and (g.status == K.VIGNETTED).any()
+        assert np.array_equal(f.pos, g.pos) and np.array_equal(f.dir, g.dir)
+        assert np.array_equal(f.opl_mm, g.opl_mm)

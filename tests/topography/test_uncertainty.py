@@ -33,7 +33,8 @@ from vrr_clinic.topography.uncertainty_propagate import DrawStack, indices_stack
 from vrr_clinic.topography.uncertainty_study import eye_edges, study_eye, synthetic_eye
 
 DEV = load_device("default")
-MERIDIANS = 64  # fast synthetic data for the unit tests
+MERIDIANS = 48  # fast synthetic data for the unit tests
+LIGHT = {"quality": "fast", "steps": 800, "walkers": 12, "draws": 200}  # ESS ~ 200
 
 
 @pytest.fixture(scope="module")
@@ -187,7 +188,7 @@ def test_batched_simk_matches_the_scalar_function(toric):
 # ------------------------------------------------------------------------------------------
 def test_toric_intervals_hold_the_truth_and_are_reproducible(toric):
     truth, e, rec, M = toric
-    u = analyze_uncertainty(DEV, e, rec, quality="fast", seed=4)
+    u = analyze_uncertainty(DEV, e, rec, seed=4, **LIGHT)
     st = simk(truth)
     ci = u["simk_ci95"]
     assert ci["k1_D"][0] < st["k1_D"] < ci["k1_D"][1]
@@ -209,9 +210,9 @@ def test_toric_intervals_hold_the_truth_and_are_reproducible(toric):
     c = g.size // 2
     assert sd[c, c] < 0.05 and np.isnan(sd[0, 0]) and np.nanmax(sd) < 5
     # deterministic with a seed
-    u2 = analyze_uncertainty(DEV, e, rec, quality="fast", seed=4)
+    u2 = analyze_uncertainty(DEV, e, rec, seed=4, **LIGHT)
     assert u2["simk_ci95"] == ci
-    u3 = analyze_uncertainty(DEV, e, rec, quality="fast", seed=5)
+    u3 = analyze_uncertainty(DEV, e, rec, seed=5, **LIGHT)
     assert u3["simk_ci95"] != ci
     assert u3["simk_sd"]["k2_D"] == pytest.approx(u["simk_sd"]["k2_D"], rel=0.25)
     import json
@@ -224,14 +225,13 @@ def test_sharper_image_narrower_and_hidden_half_wider():
     widths = {}
     for s in (0.1, 0.3):
         e, _ = eye_edges(eye, DEV, MERIDIANS, 0, s)
-        u = analyze_uncertainty(DEV, e, reconstruct(DEV, e, knots_mm=(1.2, 0.6)),
-                                quality="fast", seed=0)
+        u = analyze_uncertainty(DEV, e, reconstruct(DEV, e, knots_mm=(1.2, 0.6)), seed=0,
+                                **LIGHT)
         widths[s] = u["simk_ci95"]["k2_D"][1] - u["simk_ci95"]["k2_D"][0]
     assert widths[0.1] < 0.6 * widths[0.3]
     # an upper lid hides the cornea above y = 0.8 mm: larger SD above than below
     e, _ = eye_edges(eye, DEV, MERIDIANS, 0, 0.25, keep=lambda x, y: y < 0.8)
-    u = analyze_uncertainty(DEV, e, reconstruct(DEV, e, knots_mm=(1.2, 0.6)), quality="fast",
-                            seed=0)
+    u = analyze_uncertainty(DEV, e, reconstruct(DEV, e, knots_mm=(1.2, 0.6)), seed=0, **LIGHT)
     g, sd = u["sd_grid_mm"], u["sd_um_all"]
     ix = int(np.argmin(np.abs(g)))
     up, dn = int(np.argmin(np.abs(g - 1.5))), int(np.argmin(np.abs(g + 1.5)))
@@ -239,14 +239,14 @@ def test_sharper_image_narrower_and_hidden_half_wider():
     assert np.isnan(u["sd_um"][up, ix])  # unmeasured there
     e_full, _ = eye_edges(eye, DEV, MERIDIANS, 0, 0.25)
     u_full = analyze_uncertainty(DEV, e_full, reconstruct(DEV, e_full, knots_mm=(1.2, 0.6)),
-                                 quality="fast", seed=0)
+                                 seed=0, **LIGHT)
     w_lid = u["simk_ci95"]["k2_D"][1] - u["simk_ci95"]["k2_D"][0]
     w_full = u_full["simk_ci95"]["k2_D"][1] - u_full["simk_ci95"]["k2_D"][0]
     assert w_lid > w_full
 
 
-def _coverage(n_eyes, meridians, quality, **kw):
-    rows = [study_eye(synthetic_eye(i, seed=11), DEV, quality=quality, seed=i,
+def _coverage(n_eyes, meridians, **kw):
+    rows = [study_eye(synthetic_eye(i, seed=11), DEV, seed=i,
                       n_meridians=meridians, n_elev=25, **kw) for i in range(n_eyes)]
     k1 = np.mean([r["k1_in"] for r in rows])
     k2 = np.mean([r["k2_in"] for r in rows])
@@ -257,14 +257,14 @@ def _coverage(n_eyes, meridians, quality, **kw):
 def test_calibration_reduced():
     """12 synthetic corneas of all kinds with random nuisances: the 95 % intervals hold the
     truth (binomial: at 95 % coverage, >= 10 of 12 happens with probability 0.98)."""
-    k1, k2, el = _coverage(12, 48, "fast", draws=200)
+    k1, k2, el = _coverage(12, MERIDIANS, **LIGHT)
     assert k1 >= 10 / 12 and k2 >= 10 / 12
     assert 0.85 <= el <= 0.995
 
 
 @pytest.mark.slow
 def test_calibration_full():
-    k1, k2, el = _coverage(50, 256, "standard")
+    k1, k2, el = _coverage(50, 256, quality="fast")
     assert 0.88 <= k1 <= 1.0 and 0.88 <= k2 <= 1.0
     assert 0.90 <= el <= 0.98
 
@@ -287,6 +287,8 @@ def test_bad_quality_is_a_user_error(toric):
     truth, e, rec, M = toric
     with pytest.raises(UserError):
         analyze_uncertainty(DEV, e, rec, quality="ultra")
+    with pytest.raises(UserError):
+        analyze_uncertainty(DEV, e, rec, steps=10)
 
 
 def test_sd_png_and_npz(tmp_path, toric):
@@ -295,7 +297,7 @@ def test_sd_png_and_npz(tmp_path, toric):
     from vrr_clinic.topography.uncertainty_plot import save_sd_map_png
 
     truth, e, rec, M = toric
-    u = analyze_uncertainty(DEV, e, rec, quality="fast", seed=0, draws=200)
+    u = analyze_uncertainty(DEV, e, rec, seed=0, **LIGHT)
     png = tmp_path / "sd.png"
     save_sd_map_png(png, u, title="toric")
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

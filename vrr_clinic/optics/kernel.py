@@ -711,6 +711,118 @@ def _trace_serial(kinds, params, aux, n_med, grin, start, stop, pos, dirs, opl, 
 PARALLEL_MIN_RAYS = 32768
 
 
+BLOCK = 2048
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _quadric_block(kinds, params, n_med, start, stop, lo, hi, pos, dirs, opl, status):
+    """Surface-outer trace of rays [lo, hi) through untilted conics/planes in homogeneous
+    media: the same formulas as :func:`_trace_one`, with the per-surface constants hoisted
+    out of the ray loop (about 3x less work per intersection)."""
+    for s in range(start, stop):
+        kind = kinds[s]
+        c = params[s, P_C] if kind == K_CONIC else 0.0
+        k = params[s, P_K]
+        kk = 1.0 + k
+        z0 = params[s, P_Z]
+        ox = params[s, P_DX]
+        oy = params[s, P_DY]
+        sd2 = params[s, P_SD] * params[s, P_SD]
+        inter = params[s, P_INTER]
+        n1 = n_med[s]
+        n2 = n_med[s + 1]
+        mu = n1 / n2
+        for i in range(lo, hi):
+            if status[i] != ALIVE:
+                continue
+            lx = pos[0, i] - ox
+            ly = pos[1, i] - oy
+            lz = pos[2, i] - z0
+            ux = dirs[0, i]
+            uy = dirs[1, i]
+            uz = dirs[2, i]
+            t, ok = conic_intersect(c, k, lx, ly, lz, ux, uy, uz)
+            if not ok or not math.isfinite(t):
+                status[i] = MISSED
+                continue
+            hx = lx + t * ux
+            hy = ly + t * uy
+            hz = lz + t * uz
+            pos[0, i] = hx + ox
+            pos[1, i] = hy + oy
+            pos[2, i] = hz + z0
+            opl[i] += n1 * t
+            if hx * hx + hy * hy > sd2:
+                status[i] = VIGNETTED
+                continue
+            if inter == I_IMAGE or inter == I_PASS:
+                continue
+            if kind == K_CONIC:
+                nxv = -c * hx
+                nyv = -c * hy
+                nzv = 1.0 - c * kk * hz
+                inv = 1.0 / math.sqrt(nxv * nxv + nyv * nyv + nzv * nzv)
+                nxv *= inv
+                nyv *= inv
+                nzv *= inv
+            else:
+                nxv = 0.0
+                nyv = 0.0
+                nzv = 1.0
+            cosi = ux * nxv + uy * nyv + uz * nzv
+            if inter == I_REFLECT:
+                ndx = ux - 2.0 * cosi * nxv
+                ndy = uy - 2.0 * cosi * nyv
+                ndz = uz - 2.0 * cosi * nzv
+            else:
+                if cosi < 0.0:
+                    nxv, nyv, nzv, cosi = -nxv, -nyv, -nzv, -cosi
+                kq = 1.0 - mu * mu * (1.0 - cosi * cosi)
+                if kq < 0.0:
+                    status[i] = TIR
+                    continue
+                a = math.sqrt(kq) - mu * cosi
+                ndx = mu * ux + a * nxv
+                ndy = mu * uy + a * nyv
+                ndz = mu * uz + a * nzv
+            nn = math.sqrt(ndx * ndx + ndy * ndy + ndz * ndz)
+            dirs[0, i] = ndx / nn
+            dirs[1, i] = ndy / nn
+            dirs[2, i] = ndz / nn
+        if inter == I_IMAGE:
+            break
+    for i in range(lo, hi):
+        if status[i] == ALIVE and not (math.isfinite(pos[0, i]) and math.isfinite(pos[1, i])
+                                       and math.isfinite(pos[2, i]) and math.isfinite(dirs[0, i])
+                                       and math.isfinite(dirs[1, i])
+                                       and math.isfinite(dirs[2, i])):
+            status[i] = FAILED
+
+
+@njit(parallel=True, cache=True, error_model="numpy")
+def _quadric_parallel(kinds, params, n_med, start, stop, pos, dirs, opl, status):
+    n = pos.shape[1]
+    for b in prange((n + BLOCK - 1) // BLOCK):
+        _quadric_block(kinds, params, n_med, start, stop, b * BLOCK, min(n, (b + 1) * BLOCK),
+                       pos, dirs, opl, status)
+
+
+@njit(cache=True, error_model="numpy")
+def _quadric_serial(kinds, params, n_med, start, stop, pos, dirs, opl, status):
+    n = pos.shape[1]
+    for b in range((n + BLOCK - 1) // BLOCK):
+        _quadric_block(kinds, params, n_med, start, stop, b * BLOCK, min(n, (b + 1) * BLOCK),
+                       pos, dirs, opl, status)
+
+
+def quadric_only(kinds, params, grin, start, stop) -> bool:
+    """True when surfaces [start, stop) are untilted conics/planes in homogeneous media."""
+    sel = slice(start, stop)
+    return bool(np.isin(kinds[sel], (K_CONIC, K_PLANE)).all()
+                and not params[sel, P_TILT].any() and not params[sel, P_FLIP].any()
+                and not grin[start:stop + 1, G_FLAG].any())
+
+
 def trace_kernel(kinds, params, aux, n_med, grin, start, stop, pos, dirs, opl, status, rec):
     """Trace every ALIVE ray of (pos, dirs) in place through surfaces [start, stop).
 
@@ -718,7 +830,12 @@ def trace_kernel(kinds, params, aux, n_med, grin, start, stop, pos, dirs, opl, s
     ``rec`` is (S, 3, N) to record each surface hit or (0, 3, 0) for none. Parallel over
     rays for large bundles, serial for small ones.
     """
-    fn = _trace_parallel if pos.shape[1] >= PARALLEL_MIN_RAYS else _trace_serial
+    par = pos.shape[1] >= PARALLEL_MIN_RAYS
+    if rec.shape[0] == 0 and quadric_only(kinds, params, grin, start, stop):
+        fn = _quadric_parallel if par else _quadric_serial
+        fn(kinds, params, n_med, start, stop, pos, dirs, opl, status)
+        return
+    fn = _trace_parallel if par else _trace_serial
     fn(kinds, params, aux, n_med, grin, start, stop, pos, dirs, opl, status, rec)
 
 

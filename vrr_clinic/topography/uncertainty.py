@@ -174,17 +174,20 @@ def _ci(v: np.ndarray, level: float = 0.95) -> list[float]:
 
 
 def _ci_basic(v: np.ndarray, estimate: float, level: float = 0.95,
-              floor: float | None = None) -> list[float]:
+              floor: float | None = None, union: bool = True) -> list[float]:
     """Bias-robust interval of a nonlinear summary: the union of the percentile interval and
     the posterior draws' offsets from the point estimate reflected about it ([2 est - q_hi,
-    2 est - q_lo], the basic parametric bootstrap interval). K2 = max over meridians (K1, cylinder likewise) is biased away from
-    the truth by the noise (the Rician bias of a cylinder magnitude): the estimate carries it
-    once and the draws, scattered about the estimate, carry it again; the reflection cancels
-    it to first order and leaves symmetric intervals unchanged."""
+    2 est - q_lo], the basic parametric bootstrap interval). K2 = max over meridians (K1 and
+    the cylinder likewise) is biased away from the truth by the noise (the Rician bias of a
+    cylinder magnitude): the estimate carries it once and the draws, scattered about the
+    estimate, carry it again; the reflection cancels it to first order and leaves symmetric
+    intervals unchanged."""
     lo, hi = _ci(v, level)
     # the union with the plain percentile interval: for a near-sphere the axis jitter pushes
     # K1 the other way (towards the mean power), and the reflection alone then under-covers
-    out = [min(2 * estimate - hi, lo), max(2 * estimate - lo, hi)]
+    out = [2 * estimate - hi, 2 * estimate - lo]
+    if union:
+        out = [min(out[0], lo), max(out[1], hi)]
     if floor is not None:
         out = [max(out[0], floor), max(out[1], floor)]
     return [float(out[0]), float(out[1])]
@@ -202,13 +205,15 @@ def _axis_stats(ax: np.ndarray, centre: float) -> tuple[list[float], float, floa
 
 def analyze_uncertainty(device, edges, recon, *, quality: str = "standard", seed: int = 0,
                         prior: NuisancePrior | None = None, time_budget_s: float | None = None,
-                        draws: int | None = None, keep_draws: bool = False) -> dict:
+                        draws: int | None = None, steps: int | None = None,
+                        walkers: int | None = None, keep_draws: bool = False) -> dict:
     """Posterior uncertainty of a reconstruction (what ``vrr topo analyze --uncertainty`` adds).
 
     ``device``, ``edges`` (:class:`~vrr_clinic.topography.reconstruct.EdgeData`) and ``recon``
     (the :func:`~vrr_clinic.topography.reconstruct.reconstruct` result for them).
     ``quality``: fast | standard | high (walkers, steps, draws). ``seed``: the result is
     deterministic for a given seed. ``time_budget_s``: stop the chain early (reported).
+    ``draws``, ``steps``, ``walkers`` override the preset.
 
     Returns a JSON-ready dict (``sd_um`` is a NumPy array: the per-point SD of the sag on the
     export-surface grid, for SURF.npz; :func:`json_ready` drops it): ``simk_ci95``
@@ -222,14 +227,22 @@ def analyze_uncertainty(device, edges, recon, *, quality: str = "standard", seed
 
     from .maps import simk
     from .reconstruct import inside_zone
-    from .uncertainty_propagate import DrawStack, conic_stack, height_sd_grid, indices_stack, \
-        simk_stack
+    from .uncertainty_propagate import (
+        DrawStack,
+        conic_stack,
+        height_sd_grid,
+        indices_stack,
+        simk_stack,
+    )
 
     if quality not in QUALITY:
         raise UserError(f"unknown uncertainty quality {quality!r}; use {', '.join(QUALITY)}")
     q = dict(QUALITY[quality])
-    if draws is not None:
-        q["draws"] = int(draws)
+    for key, val in (("draws", draws), ("steps", steps), ("walkers", walkers)):
+        if val is not None:
+            q[key] = int(val)
+    if q["walkers"] < 10 or q["steps"] < 200 or q["draws"] < 50:
+        raise UserError("uncertainty needs at least 10 walkers, 200 steps and 50 draws")
     prior = prior or NuisancePrior()
     t0 = time.perf_counter()
     model = build_linear_model(device, edges, recon)
@@ -298,7 +311,7 @@ def analyze_uncertainty(device, edges, recon, *, quality: str = "standard", seed
     s_noise = np.exp(flat[:, 0])
     out = {
         "simk_ci95": {"k1_D": _ci_basic(sk["k1_D"], point["k1_D"]),
-                      "k2_D": _ci_basic(sk["k2_D"], point["k2_D"]),
+                      "k2_D": _ci_basic(sk["k2_D"], point["k2_D"], union=False),
                       "k2_axis_deg": [0.0, 180.0] if suppressed else axis_c,
                       "cyl_D": _ci_basic(sk["cyl_D"], point["cyl_D"], floor=0.0)},
         "simk_ci95_percentile": {"k1_D": _ci(sk["k1_D"]), "k2_D": _ci(sk["k2_D"]),
@@ -369,7 +382,8 @@ def _stat(v: np.ndarray) -> dict:
 def json_ready(result: dict) -> dict:
     """The result without the arrays (``sd_um``, ``sd_um_all``, ``sd_grid_mm``, draws): for
     ``--json``."""
-    return {k: v for k, v in result.items() if k not in ("sd_um", "sd_um_all", "sd_grid_mm", "_draws")}
+    drop = ("sd_um", "sd_um_all", "sd_grid_mm", "_draws")
+    return {k: v for k, v in result.items() if k not in drop}
 
 
 def add_sd_to_npz(path, result: dict) -> None:

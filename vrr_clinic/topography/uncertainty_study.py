@@ -78,7 +78,8 @@ def random_cornea_toml(kind: str, rng: np.random.Generator) -> str:
         terms = "".join(
             f"[[surface.zernike]]\nj = {j}\ncoefficient_um = {u(-2.0, 2.0):.3f}\nradius_mm = 4.5\n"
             for j in rng.choice([6, 7, 8, 9, 12], size=2, replace=False))
-        return f"[surface]\napex_radius_mm = {u(7.4, 8.1):.4f}\nconic = {u(-0.4, 0.0):.3f}\n" + terms
+        return (f"[surface]\napex_radius_mm = {u(7.4, 8.1):.4f}\n"
+                f"conic = {u(-0.4, 0.0):.3f}\n") + terms
     raise ValueError(kind)
 
 
@@ -168,5 +169,6 @@ def study_eye(eye: SyntheticEye, device, *, quality: str = "fast", seed: int = 0
     out["elev_in"] = ((zt >= lo) & (zt <= hi)).tolist()
     out["elev_sd_um"] = (np.std(H, axis=0, ddof=1) * 1000).tolist()
     out["elev_err_um"] = ((np.median(H, axis=0) - zt) * 1000).tolist()
-    out["result"] = {k: v for k, v in u.items() if k not in ("sd_um", "sd_um_all", "sd_grid_mm", "_draws")}
+    out["result"] = {k: v for k, v in u.items()
+                     if k not in ("sd_um", "sd_um_all", "sd_grid_mm", "_draws")}
     return out
