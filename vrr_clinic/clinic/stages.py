@@ -140,30 +140,13 @@ def _uncertainty_api():
 
 
 def _analyze_with_recon(image_path: str, device: str, knots_mm, n_meridians: int):
-    """The same steps as ``topography.analysis_commands.analyze_image`` (detection ->
-    reconstruction -> summary), keeping the device, edges and reconstruction that the
-    uncertainty stage needs (``analyze_image`` returns only the surface)."""
-    from ..topography.analysis_commands import _result_keys
-    from ..topography.device import load_device
-    from ..topography.indices import summarize
-    from ..topography.reconstruct import EdgeData, reconstruct
-    from ..topography.rings import detect_rings, load_image
+    """Detection -> reconstruction -> summary, keeping the device, edges and reconstruction
+    that the uncertainty stage needs (``analyze_image_full`` of the topography stage)."""
+    from ..topography.analysis_commands import analyze_image_full
 
-    t0 = time.perf_counter()
-    dev = load_device(device)
-    img = load_image(image_path)
-    if img.shape[1] != dev.camera.width_px:
-        dev = dev.scaled(img.shape[1], img.shape[0])
-    det = detect_rings(img, dev, n_meridians=n_meridians)
-    f = det.found
-    if f.sum() < 50:
-        raise UserError(f"only {int(f.sum())} ring-edge points found; not a usable Placido "
-                        "image")
-    edges = EdgeData(det.x_px[f], det.y_px[f], np.nonzero(f)[0], det.sigma_px[f])
-    rec = reconstruct(dev, edges, knots_mm=tuple(knots_mm))
-    out = _result_keys(summarize(rec.surface), rec.info.get("fit_rms_um"), det.rings_detected,
-                       time.perf_counter() - t0, method="spline", points=int(f.sum()))
-    return out, rec, dev, edges
+    a = analyze_image_full(image_path, device, knots_mm=tuple(knots_mm),
+                           n_meridians=n_meridians)
+    return a["out"], a["rec"], a["dev"], a["edges"]
 
 
 def stage_topography(topo_kind: str, topo_file: str, topo_format: str, device: str,

@@ -34,7 +34,17 @@ def analyze_image(image, device=None, *, knots_mm=(1.2, 0.5), method: str = "spl
                   n_meridians: int = 256, z_apex_mm: float = 0.0) -> tuple[dict, object, object]:
     """Detection -> reconstruction -> indices for one Placido image.
 
-    Returns (result dict, surface, detection)."""
+    Returns (result dict, surface, detection); :func:`analyze_image_full` also keeps the
+    device, the edges and the reconstruction (what the uncertainty stage needs)."""
+    a = analyze_image_full(image, device, knots_mm=knots_mm, method=method,
+                           n_meridians=n_meridians, z_apex_mm=z_apex_mm)
+    return a["out"], a["rec"].surface, a["det"]
+
+
+def analyze_image_full(image, device=None, *, knots_mm=(1.2, 0.5), method: str = "spline",
+                       n_meridians: int = 256, z_apex_mm: float = 0.0) -> dict:
+    """As :func:`analyze_image`; returns a dict with ``out``, ``rec``, ``det``, ``dev``,
+    ``edges``."""
     import time
 
     import numpy as np
@@ -71,7 +81,7 @@ def analyze_image(image, device=None, *, knots_mm=(1.2, 0.5), method: str = "spl
                        detection_seconds=det.seconds, points=int(f.sum()),
                        cpu_seconds=time.process_time() - c0,
                        center_px=list(det.center_px))
-    return out, rec.surface, det
+    return {"out": out, "rec": rec, "det": det, "dev": dev, "edges": edges}
 
 
 def _parse_knots(text: str) -> tuple[float, ...]:
@@ -107,6 +117,11 @@ def register_analysis(topo: typer.Typer) -> None:
         apex_offset_um: Annotated[float, typer.Option(
             "--apex-offset-um", help="Measured axial offset of the corneal vertex from the "
             "device's working plane (um, + into the eye); Placido data cannot see it.")] = 0.0,
+        uncertainty: Annotated[bool, typer.Option(
+            "--uncertainty", help="Add 95 % intervals from the emcee posterior.")] = False,
+        seed: Annotated[int, typer.Option("--seed", help="MCMC seed.")] = 0,
+        uncertainty_quality: Annotated[str, typer.Option(
+            "--uncertainty-quality", help="fast | standard | high (MCMC knob).")] = "standard",
         as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
     ) -> None:
         """Reconstruct the cornea from a Placido image: Sim-K, Q, indices, maps."""
@@ -120,9 +135,34 @@ def register_analysis(topo: typer.Typer) -> None:
             raise UserError("--scale must be absolute or normalized")
         if not abs(apex_offset_um) <= 500:
             raise UserError("--apex-offset-um must be within +-500 um")
-        out, surf, _ = analyze_image(image, device, knots_mm=_parse_knots(knots), method=method,
-                                     z_apex_mm=apex_offset_um * 1e-3)
+        if uncertainty and method != "spline":
+            raise UserError("--uncertainty needs --method spline")
+        a = analyze_image_full(image, device, knots_mm=_parse_knots(knots), method=method,
+                               z_apex_mm=apex_offset_um * 1e-3)
+        out, surf = a["out"], a["rec"].surface
+        unc = None
+        if uncertainty:
+            from .uncertainty import analyze_uncertainty, json_ready
+
+            unc = analyze_uncertainty(a["dev"], a["edges"], a["rec"],
+                                      quality=uncertainty_quality, seed=seed)
+            extra = json_ready(unc)
+            # posterior summaries of numbers already reported keep the plain keys intact
+            for k in [k for k in extra if k in out]:
+                out.setdefault("posterior", {})[k] = extra.pop(k)
+            out.update(extra)
         _write_outputs(out, surf, export_surface, maps_dir, scale, title=Path(image).name)
+        if unc is not None:
+            if export_surface is not None:
+                from .uncertainty import add_sd_to_npz
+
+                add_sd_to_npz(export_surface, unc)
+            if maps_dir is not None:
+                from .uncertainty_plot import save_sd_map_png
+
+                sd_png = Path(maps_dir) / "sd.png"
+                save_sd_map_png(sd_png, unc)
+                out["sd_map"] = str(sd_png)
         emit(out, as_json, title="topography analysis")
 
     @topo.command("import")

@@ -111,7 +111,7 @@ def indices_stack(stack: DrawStack, cyl_D: np.ndarray) -> dict:
         i_s[i] = i_minus_s(s)
         sr[i] = srax(s)
         ks[i] = kisa(ck[i], i_s[i], cyl_D[i], sr[i])
-        cls[i] = classify(ck[i], i_s[i], sr[i], ks[i])
+        cls[i] = classify(ck[i], i_s[i], sr[i], ks[i], cyl_D[i])
     return {"central_k_D": ck, "i_s_D": i_s, "srax_deg": sr, "kisa_pct": ks,
             "classification": cls.astype(str)}
 
