@@ -275,8 +275,13 @@ def test_quadric_fast_path_equals_the_general_kernel():
     from vrr_clinic.optics.sampling import disk_points
 
     rec = np.zeros((0, 3, 0))
+    from vrr_clinic.optics.correction import Correction, SpheroCyl
+
+    spect = Correction(SpheroCyl(-2.0, -1.25, 30.0))
     for sys_, wl, z0, rad in ((load_eye("escudero-sanz", pupil_mm=6.0).system(543.0), 543.0,
-                               -1.0, 3.2), (load_lens("dgauss.50mm"), 587.6, -10.0, 13.0)):
+                               -1.0, 3.2), (load_lens("dgauss.50mm"), 587.6, -10.0, 13.0),
+                              (load_eye("navarro", pupil_mm=5.0).system(555.0, spect), 555.0,
+                               -13.0, 2.7)):
         kinds, params, aux, n_med, grin = sys_.pack(wl)
         ns = len(sys_.interfaces)
         assert K.quadric_only(kinds, params, grin, 0, ns)

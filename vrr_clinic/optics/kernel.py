@@ -732,6 +732,9 @@ def _quadric_block(kinds, params, n_med, start, stop, lo, hi, pos, dirs, opl, st
         n1 = n_med[s]
         n2 = n_med[s + 1]
         mu = n1 / n2
+        pxx = params[s, P_PXX]
+        pxy = params[s, P_PXY]
+        pyy = params[s, P_PYY]
         for i in range(lo, hi):
             if status[i] != ALIVE:
                 continue
@@ -756,6 +759,19 @@ def _quadric_block(kinds, params, n_med, start, stop, lo, hi, pos, dirs, opl, st
                 status[i] = VIGNETTED
                 continue
             if inter == I_IMAGE or inter == I_PASS:
+                continue
+            if kind == K_IDEAL:
+                if uz == 0.0:
+                    status[i] = MISSED
+                    continue
+                u = ux / uz - (pxx * hx + pxy * hy)
+                v = uy / uz - (pxy * hx + pyy * hy)
+                sz = 1.0 if uz > 0.0 else -1.0
+                nn = math.sqrt(u * u + v * v + 1.0)
+                dirs[0, i] = sz * u / nn
+                dirs[1, i] = sz * v / nn
+                dirs[2, i] = sz / nn
+                opl[i] -= 0.5 * n1 * (pxx * hx * hx + 2.0 * pxy * hx * hy + pyy * hy * hy)
                 continue
             if kind == K_CONIC:
                 nxv = -c * hx
@@ -816,9 +832,10 @@ def _quadric_serial(kinds, params, n_med, start, stop, pos, dirs, opl, status):
 
 
 def quadric_only(kinds, params, grin, start, stop) -> bool:
-    """True when surfaces [start, stop) are untilted conics/planes in homogeneous media."""
+    """True when surfaces [start, stop) are untilted conics, planes or ideal lenses in
+    homogeneous media (the fast path)."""
     sel = slice(start, stop)
-    return bool(np.isin(kinds[sel], (K_CONIC, K_PLANE)).all()
+    return bool(np.isin(kinds[sel], (K_CONIC, K_PLANE, K_IDEAL)).all()
                 and not params[sel, P_TILT].any() and not params[sel, P_FLIP].any()
                 and not grin[start:stop + 1, G_FLAG].any())
 
