@@ -554,6 +554,55 @@ def grin_propagate(g, gi, kind, prm, si, aux, x, y, z, dx, dy, dz):
     return x, y, z, tx / tn, ty / tn, tz / tn, opl, FAILED
 
 
+# ============================================================================ interactions
+@njit(cache=True, inline="always", error_model="numpy")
+def _conic_normal(c, kk, hx, hy, hz):
+    """Unit normal of a conic at a hit point from the implicit-surface gradient (no second
+    square root; valid up to the rim); oriented toward +z near the vertex. kk = 1 + Q."""
+    nxv = -c * hx
+    nyv = -c * hy
+    nzv = 1.0 - c * kk * hz
+    inv = 1.0 / math.sqrt(nxv * nxv + nyv * nyv + nzv * nzv)
+    return nxv * inv, nyv * inv, nzv * inv
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _redirect(ux, uy, uz, nxv, nyv, nzv, mu, reflect):
+    """New unit direction after a mirror (``reflect``) or vector Snell with μ = n1/n2.
+
+    Returns (dx, dy, dz, tir); on total internal reflection the input direction comes back
+    with ``tir`` True."""
+    cosi = ux * nxv + uy * nyv + uz * nzv
+    if reflect:
+        ndx = ux - 2.0 * cosi * nxv
+        ndy = uy - 2.0 * cosi * nyv
+        ndz = uz - 2.0 * cosi * nzv
+    else:
+        if cosi < 0.0:
+            nxv, nyv, nzv, cosi = -nxv, -nyv, -nzv, -cosi
+        kk = 1.0 - mu * mu * (1.0 - cosi * cosi)
+        if kk < 0.0:
+            return ux, uy, uz, True
+        a = math.sqrt(kk) - mu * cosi
+        ndx = mu * ux + a * nxv
+        ndy = mu * uy + a * nyv
+        ndz = mu * uz + a * nzv
+    nn = math.sqrt(ndx * ndx + ndy * ndy + ndz * ndz)
+    return ndx / nn, ndy / nn, ndz / nn, False
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _ideal_deflect(ux, uy, uz, hx, hy, pxx, pxy, pyy):
+    """Perfect thin sphero-cylindrical lens: (u', v') = (u, v) − P (x, y) in direction-tangent
+    space; returns the new unit direction and the paraxial phase term ½ hᵀPh (mm)."""
+    u = ux / uz - (pxx * hx + pxy * hy)
+    v = uy / uz - (pxy * hx + pyy * hy)
+    sz = 1.0 if uz > 0.0 else -1.0
+    nn = math.sqrt(u * u + v * v + 1.0)
+    return (sz * u / nn, sz * v / nn, sz / nn,
+            0.5 * (pxx * hx * hx + 2.0 * pxy * hx * hy + pyy * hy * hy))
+
+
 # ============================================================================ the trace
 @njit(cache=True, error_model="numpy")
 def _trace_one(kinds, params, aux, n_med, grin, start, stop, px, py, pz, dx, dy, dz, opl,
@@ -612,24 +661,12 @@ def _trace_one(kinds, params, aux, n_med, grin, start, stop, px, py, pz, dx, dy,
             if ldz == 0.0:
                 status = MISSED
                 break
-            u = ldx / ldz - (prm[si, P_PXX] * hx + prm[si, P_PXY] * hy)
-            v = ldy / ldz - (prm[si, P_PXY] * hx + prm[si, P_PYY] * hy)
-            sz = 1.0 if ldz > 0.0 else -1.0
-            nn = math.sqrt(u * u + v * v + 1.0)
-            ndx, ndy, ndz = sz * u / nn, sz * v / nn, sz / nn
-            opl -= 0.5 * n1 * (prm[si, P_PXX] * hx * hx + 2.0 * prm[si, P_PXY] * hx * hy
-                               + prm[si, P_PYY] * hy * hy)
+            ndx, ndy, ndz, phase = _ideal_deflect(ldx, ldy, ldz, hx, hy, prm[si, P_PXX],
+                                                  prm[si, P_PXY], prm[si, P_PYY])
+            opl -= n1 * phase
         else:
             if kind == K_CONIC:
-                # implicit-surface gradient: no second square root, valid up to the rim
-                c = prm[si, P_C]
-                nxv = -c * hx
-                nyv = -c * hy
-                nzv = 1.0 - c * (1.0 + prm[si, P_K]) * hz
-                inv = 1.0 / math.sqrt(nxv * nxv + nyv * nyv + nzv * nzv)
-                nxv *= inv
-                nyv *= inv
-                nzv *= inv
+                nxv, nyv, nzv = _conic_normal(prm[si, P_C], 1.0 + prm[si, P_K], hx, hy, hz)
             elif kind == K_PLANE:
                 nxv = 0.0
                 nyv = 0.0
@@ -643,27 +680,11 @@ def _trace_one(kinds, params, aux, n_med, grin, start, stop, px, py, pz, dx, dy,
                 nxv = -gxs * inv
                 nyv = -gys * inv
                 nzv = inv
-            cosi = ldx * nxv + ldy * nyv + ldz * nzv
-            if inter == I_REFLECT:
-                ndx = ldx - 2.0 * cosi * nxv
-                ndy = ldy - 2.0 * cosi * nyv
-                ndz = ldz - 2.0 * cosi * nzv
-            else:
-                if cosi < 0.0:
-                    nxv, nyv, nzv, cosi = -nxv, -nyv, -nzv, -cosi
-                mu = n1 / n2
-                kk = 1.0 - mu * mu * (1.0 - cosi * cosi)
-                if kk < 0.0:
-                    status = TIR
-                    break
-                a = math.sqrt(kk) - mu * cosi
-                ndx = mu * ldx + a * nxv
-                ndy = mu * ldy + a * nyv
-                ndz = mu * ldz + a * nzv
-            nn = math.sqrt(ndx * ndx + ndy * ndy + ndz * ndz)
-            ndx /= nn
-            ndy /= nn
-            ndz /= nn
+            ndx, ndy, ndz, tir = _redirect(ldx, ldy, ldz, nxv, nyv, nzv, n1 / n2,
+                                           inter == I_REFLECT)
+            if tir:
+                status = TIR
+                break
         dx, dy, dz = _dir_global(prm, si, ndx, ndy, ndz)
     return px, py, pz, dx, dy, dz, opl, status
 
@@ -764,47 +785,25 @@ def _quadric_block(kinds, params, n_med, start, stop, lo, hi, pos, dirs, opl, st
                 if uz == 0.0:
                     status[i] = MISSED
                     continue
-                u = ux / uz - (pxx * hx + pxy * hy)
-                v = uy / uz - (pxy * hx + pyy * hy)
-                sz = 1.0 if uz > 0.0 else -1.0
-                nn = math.sqrt(u * u + v * v + 1.0)
-                dirs[0, i] = sz * u / nn
-                dirs[1, i] = sz * v / nn
-                dirs[2, i] = sz / nn
-                opl[i] -= 0.5 * n1 * (pxx * hx * hx + 2.0 * pxy * hx * hy + pyy * hy * hy)
+                ndx, ndy, ndz, phase = _ideal_deflect(ux, uy, uz, hx, hy, pxx, pxy, pyy)
+                dirs[0, i] = ndx
+                dirs[1, i] = ndy
+                dirs[2, i] = ndz
+                opl[i] -= n1 * phase
                 continue
             if kind == K_CONIC:
-                nxv = -c * hx
-                nyv = -c * hy
-                nzv = 1.0 - c * kk * hz
-                inv = 1.0 / math.sqrt(nxv * nxv + nyv * nyv + nzv * nzv)
-                nxv *= inv
-                nyv *= inv
-                nzv *= inv
+                nxv, nyv, nzv = _conic_normal(c, kk, hx, hy, hz)
             else:
                 nxv = 0.0
                 nyv = 0.0
                 nzv = 1.0
-            cosi = ux * nxv + uy * nyv + uz * nzv
-            if inter == I_REFLECT:
-                ndx = ux - 2.0 * cosi * nxv
-                ndy = uy - 2.0 * cosi * nyv
-                ndz = uz - 2.0 * cosi * nzv
-            else:
-                if cosi < 0.0:
-                    nxv, nyv, nzv, cosi = -nxv, -nyv, -nzv, -cosi
-                kq = 1.0 - mu * mu * (1.0 - cosi * cosi)
-                if kq < 0.0:
-                    status[i] = TIR
-                    continue
-                a = math.sqrt(kq) - mu * cosi
-                ndx = mu * ux + a * nxv
-                ndy = mu * uy + a * nyv
-                ndz = mu * uz + a * nzv
-            nn = math.sqrt(ndx * ndx + ndy * ndy + ndz * ndz)
-            dirs[0, i] = ndx / nn
-            dirs[1, i] = ndy / nn
-            dirs[2, i] = ndz / nn
+            ndx, ndy, ndz, tir = _redirect(ux, uy, uz, nxv, nyv, nzv, mu, inter == I_REFLECT)
+            if tir:
+                status[i] = TIR
+                continue
+            dirs[0, i] = ndx
+            dirs[1, i] = ndy
+            dirs[2, i] = ndz
         if inter == I_IMAGE:
             break
     for i in range(lo, hi):
