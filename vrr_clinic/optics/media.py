@@ -8,6 +8,7 @@ at its design wavelength identical to the published ones.
 
 from __future__ import annotations
 
+import abc
 import math
 from dataclasses import dataclass, field
 
@@ -17,14 +18,15 @@ __all__ = ["Medium", "Constant", "AIR", "Dispersive", "GradientIndex", "ocular_m
            "atchison_smith", "cornu_le_grand", "liou_brennan_shift", "arizona_medium"]
 
 
-class Medium:
+class Medium(abc.ABC):
     """A medium: ``index(wavelength_nm)``; ``grin`` is None for homogeneous media."""
 
     name: str = "medium"
     grin = None
 
-    def index(self, wavelength_nm: float) -> float:  # pragma: no cover - interface
-        raise NotImplementedError
+    @abc.abstractmethod
+    def index(self, wavelength_nm: float) -> float:
+        """Refractive index at ``wavelength_nm`` (on the axis at the start of the medium)."""
 
 
 @dataclass(frozen=True)
