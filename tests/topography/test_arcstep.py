@@ -9,19 +9,14 @@ from vrr_clinic.optics.surfaces import Biconic, Conic
 from vrr_clinic.topography.arcstep import arcstep_profiles, reconstruct_arcstep
 from vrr_clinic.topography.device import load_device
 from vrr_clinic.topography.reconstruct import reconstruct
+from vrr_clinic.topography.reconstruct_bench import elevation_rms_um as _elevation_rms_um
 from vrr_clinic.topography.reconstruct_forward import forward_edges, noisy_edges
 
 DEV = load_device("default")
 
 
 def elevation_rms_um(surface, truth, zone_mm=8.0):
-    g = np.linspace(-zone_mm / 2, zone_mm / 2, 61)
-    X, Y = np.meshgrid(g, g)
-    m = np.hypot(X, Y) <= zone_mm / 2
-    e = (surface.sag(X, Y) - truth.sag(X, Y))[m]
-    A = np.stack([np.ones(m.sum()), X[m], Y[m]], 1)
-    c, *_ = np.linalg.lstsq(A, e, rcond=None)
-    return float(np.sqrt(np.mean((e - A @ c) ** 2)) * 1000)
+    return _elevation_rms_um(surface, truth, zone_mm, n=61)
 
 
 def test_arcstep_profile_points_lie_on_a_sphere():

@@ -11,6 +11,7 @@ from vrr_clinic.topography.device import load_device
 from vrr_clinic.topography.indices import cone_apex, fit_conic
 from vrr_clinic.topography.maps import simk
 from vrr_clinic.topography.reconstruct import EdgeData, reconstruct
+from vrr_clinic.topography.reconstruct_bench import elevation_rms_um as _elevation_rms_um
 from vrr_clinic.topography.reconstruct_bspline import SplineHeight
 from vrr_clinic.topography.reconstruct_forward import forward_edges, noisy_edges
 from vrr_clinic.topography.surface_file import parse_surface_toml
@@ -19,14 +20,7 @@ DEV = load_device("default")
 
 
 def elevation_rms_um(surface, truth, zone_mm=8.0):
-    """RMS height difference over the zone after removing piston and tilt."""
-    g = np.linspace(-zone_mm / 2, zone_mm / 2, 61)
-    X, Y = np.meshgrid(g, g)
-    m = np.hypot(X, Y) <= zone_mm / 2
-    e = (surface.sag(X, Y) - truth.sag(X, Y))[m]
-    A = np.stack([np.ones(m.sum()), X[m], Y[m]], 1)
-    c, *_ = np.linalg.lstsq(A, e, rcond=None)
-    return float(np.sqrt(np.mean((e - A @ c) ** 2)) * 1000)
+    return _elevation_rms_um(surface, truth, zone_mm, n=61)
 
 
 def run(truth, sigma_px=0.25, seed=3, **kw):

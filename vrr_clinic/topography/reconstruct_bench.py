@@ -47,8 +47,10 @@ METHODS = {
 }
 
 
-def elevation_rms_um(surface, truth, zone_mm=8.0):
-    g = np.linspace(-zone_mm / 2, zone_mm / 2, 81)
+def elevation_rms_um(surface, truth, zone_mm=8.0, n=81):
+    """RMS height difference (um) over the zone after removing piston and tilt (the issue's
+    elevation error), on an n x n grid."""
+    g = np.linspace(-zone_mm / 2, zone_mm / 2, n)
     X, Y = np.meshgrid(g, g)
     m = np.hypot(X, Y) <= zone_mm / 2
     e = (surface.sag(X, Y) - truth.sag(X, Y))[m]
