@@ -260,57 +260,44 @@ def padded_shape(H: int, W: int, kh: int, kw: int) -> tuple[int, int]:
 
 # --------------------------------------------------------------------------- direct kernel
 
+@nb.njit(cache=True, fastmath=True, inline="always")
+def _direct_row(r, ys, xs, vals, psf, out):  # pragma: no cover - numba
+    """Add every source's kernel row to output row ``r`` (all channels)."""
+    C = out.shape[0]
+    n = ys.shape[0]
+    Kh = psf.shape[1]
+    Kw = psf.shape[2]
+    shared = psf.shape[0] == 1
+    for s in range(n):
+        ky = r - ys[s]
+        if ky < 0 or ky >= Kh:
+            continue
+        x0 = xs[s]
+        for c in range(C):
+            v = vals[s, c]
+            if v == 0.0:
+                continue
+            prow = psf[0 if shared else c, ky]
+            row = out[c, r, x0:x0 + Kw]
+            for kx in range(Kw):
+                row[kx] += v * prow[kx]
+
+
 @nb.njit(parallel=True, cache=True, fastmath=True)
 def _direct_sources(ys, xs, vals, psf, out):  # pragma: no cover - numba
     """out[c, y+ky, x+kx] += vals[s, c] * psf[c or 0, ky, kx] (linear conv coordinates).
 
     Parallel over output rows (no write races); each source adds a kernel row per row.
     """
-    C = out.shape[0]
-    Hl = out.shape[1]
-    n = ys.shape[0]
-    Kh = psf.shape[1]
-    Kw = psf.shape[2]
-    shared = psf.shape[0] == 1
-    for r in nb.prange(Hl):
-        for s in range(n):
-            ky = r - ys[s]
-            if ky < 0 or ky >= Kh:
-                continue
-            x0 = xs[s]
-            for c in range(C):
-                v = vals[s, c]
-                if v == 0.0:
-                    continue
-                prow = psf[0 if shared else c, ky]
-                row = out[c, r, x0:x0 + Kw]
-                for kx in range(Kw):
-                    row[kx] += v * prow[kx]
+    for r in nb.prange(out.shape[1]):
+        _direct_row(r, ys, xs, vals, psf, out)
 
 
 @nb.njit(cache=True, fastmath=True)
 def _direct_sources_serial(ys, xs, vals, psf, out):  # pragma: no cover - numba
     """Serial twin of :func:`_direct_sources` for small jobs (no thread start-up)."""
-    C = out.shape[0]
-    Hl = out.shape[1]
-    n = ys.shape[0]
-    Kh = psf.shape[1]
-    Kw = psf.shape[2]
-    shared = psf.shape[0] == 1
-    for r in range(Hl):
-        for s in range(n):
-            ky = r - ys[s]
-            if ky < 0 or ky >= Kh:
-                continue
-            x0 = xs[s]
-            for c in range(C):
-                v = vals[s, c]
-                if v == 0.0:
-                    continue
-                prow = psf[0 if shared else c, ky]
-                row = out[c, r, x0:x0 + Kw]
-                for kx in range(Kw):
-                    row[kx] += v * prow[kx]
+    for r in range(out.shape[1]):
+        _direct_row(r, ys, xs, vals, psf, out)
 
 
 # --------------------------------------------------------------------------- far field
