@@ -735,83 +735,163 @@ PARALLEL_MIN_RAYS = 32768
 BLOCK = 2048
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@njit(cache=True, error_model="numpy")
+def _conic_lanes(c, kk, z0, ox, oy, sd2, inter, n1, mu, px, py, pz, ux_, uy_, uz_, opl, status):
+    """One untilted conic (c = 0: a plane) for every ray of equal-length 1-D views.
+
+    Branch-free over the rays so LLVM vectorises the loop (AVX2/AVX-512 lanes): every
+    lane computes the intersection, normal and Snell's law, and selects decide what is
+    stored. The arithmetic is that of :func:`conic_intersect`, :func:`_conic_normal` and
+    :func:`_redirect` operation for operation, so the results are bit-identical to the
+    per-ray path. The views must be contiguous 1-D slices (a ``range(lo, hi)`` loop over
+    2-D arrays defeats the vectoriser: numba's negative-index wraparound hides the bounds).
+    """
+    refl = inter == I_REFLECT
+    bend = inter == I_REFRACT or inter == I_REFLECT
+    ckk = c * kk
+    for i in range(px.shape[0]):
+        alive = status[i] == ALIVE
+        lx = px[i] - ox
+        ly = py[i] - oy
+        lz = pz[i] - z0
+        ux = ux_[i]
+        uy = uy_[i]
+        uz = uz_[i]
+        # stable quadratic c(x²+y²+(1+k)z²) − 2z = 0 along the ray
+        a = c * (ux * ux + uy * uy + kk * uz * uz)
+        b = c * (lx * ux + ly * uy + kk * lz * uz) - uz
+        cc = c * (lx * lx + ly * ly + kk * lz * lz) - 2.0 * lz
+        disc = b * b - a * cc
+        sq = math.sqrt(max(disc, 0.0))
+        q = -(b + math.copysign(sq, b))
+        t1 = cc / q
+        t2 = q / a
+        v1 = (q != 0.0) & (not (1.0 - ckk * (lz + t1 * uz) < -1e-9))
+        v2 = (a != 0.0) & (not (1.0 - ckk * (lz + t2 * uz) < -1e-9))
+        tlo = min(t1, t2)
+        thi = max(t1, t2)
+        t = (tlo if tlo >= -1e-9 else thi) if (v1 & v2) else (t1 if v1 else t2)
+        ok = (not (disc < 0.0)) & (v1 | v2) & math.isfinite(t)
+        hit = alive & ok
+        hx = lx + t * ux
+        hy = ly + t * uy
+        hz = lz + t * uz
+        vig = hx * hx + hy * hy > sd2
+        # unit normal from the implicit gradient, then mirror or vector Snell
+        nxv = -c * hx
+        nyv = -c * hy
+        nzv = 1.0 - ckk * hz
+        inv = 1.0 / math.sqrt(nxv * nxv + nyv * nyv + nzv * nzv)
+        nxv = nxv * inv
+        nyv = nyv * inv
+        nzv = nzv * inv
+        cosi = ux * nxv + uy * nyv + uz * nzv
+        tir = False
+        if refl:
+            ndx = ux - 2.0 * cosi * nxv
+            ndy = uy - 2.0 * cosi * nyv
+            ndz = uz - 2.0 * cosi * nzv
+        else:
+            neg = cosi < 0.0
+            nxv = -nxv if neg else nxv
+            nyv = -nyv if neg else nyv
+            nzv = -nzv if neg else nzv
+            cosi = -cosi if neg else cosi
+            kq = 1.0 - mu * mu * (1.0 - cosi * cosi)
+            tir = kq < 0.0
+            aa = math.sqrt(max(kq, 0.0)) - mu * cosi
+            ndx = mu * ux + aa * nxv
+            ndy = mu * uy + aa * nyv
+            ndz = mu * uz + aa * nzv
+        nn = math.sqrt(ndx * ndx + ndy * ndy + ndz * ndz)
+        turn = hit & (not vig) & bend & (not tir)
+        px[i] = hx + ox if hit else px[i]
+        py[i] = hy + oy if hit else py[i]
+        pz[i] = hz + z0 if hit else pz[i]
+        opl[i] = opl[i] + n1 * t if hit else opl[i]
+        ux_[i] = ndx / nn if turn else ux
+        uy_[i] = ndy / nn if turn else uy
+        uz_[i] = ndz / nn if turn else uz
+        new = MISSED if not ok else (VIGNETTED if vig else (TIR if (bend & tir) else ALIVE))
+        status[i] = new if alive else status[i]
+
+
+@njit(cache=True, error_model="numpy")
+def _ideal_lanes(z0, ox, oy, sd2, n1, pxx, pxy, pyy, px, py, pz, ux_, uy_, uz_, opl, status):
+    """A perfect thin sphero-cylindrical lens in the plane z = z0 (see :func:`_ideal_deflect`)
+    for every ray of equal-length 1-D views; per-ray semantics of :func:`_trace_one`."""
+    for i in range(px.shape[0]):
+        if status[i] != ALIVE:
+            continue
+        lx = px[i] - ox
+        ly = py[i] - oy
+        lz = pz[i] - z0
+        ux = ux_[i]
+        uy = uy_[i]
+        uz = uz_[i]
+        if uz == 0.0:
+            status[i] = MISSED
+            continue
+        t = -lz / uz
+        if not math.isfinite(t):
+            status[i] = MISSED
+            continue
+        hx = lx + t * ux
+        hy = ly + t * uy
+        px[i] = hx + ox
+        py[i] = hy + oy
+        pz[i] = lz + t * uz + z0
+        opl[i] += n1 * t
+        if hx * hx + hy * hy > sd2:
+            status[i] = VIGNETTED
+            continue
+        ndx, ndy, ndz, phase = _ideal_deflect(ux, uy, uz, hx, hy, pxx, pxy, pyy)
+        ux_[i] = ndx
+        uy_[i] = ndy
+        uz_[i] = ndz
+        opl[i] -= n1 * phase
+
+
+@njit(cache=True, error_model="numpy")
 def _quadric_block(kinds, params, n_med, start, stop, lo, hi, pos, dirs, opl, status):
-    """Surface-outer trace of rays [lo, hi) through untilted conics/planes in homogeneous
-    media: the same formulas as :func:`_trace_one`, with the per-surface constants hoisted
-    out of the ray loop (about 3x less work per intersection)."""
+    """Surface-outer trace of rays [lo, hi) through untilted conics/planes/ideal lenses in
+    homogeneous media: the formulas of :func:`_trace_one` with the per-surface constants
+    hoisted out of the ray loop and the ray loop vectorised (:func:`_conic_lanes`);
+    bit-identical results. Non-finite survivors become ``FAILED``."""
+    px = pos[0, lo:hi]
+    py = pos[1, lo:hi]
+    pz = pos[2, lo:hi]
+    ux = dirs[0, lo:hi]
+    uy = dirs[1, lo:hi]
+    uz = dirs[2, lo:hi]
+    ob = opl[lo:hi]
+    sb = status[lo:hi]
     for s in range(start, stop):
         kind = kinds[s]
-        c = params[s, P_C] if kind == K_CONIC else 0.0
-        k = params[s, P_K]
-        kk = 1.0 + k
-        z0 = params[s, P_Z]
-        ox = params[s, P_DX]
-        oy = params[s, P_DY]
-        sd2 = params[s, P_SD] * params[s, P_SD]
         inter = params[s, P_INTER]
-        n1 = n_med[s]
-        n2 = n_med[s + 1]
-        mu = n1 / n2
-        pxx = params[s, P_PXX]
-        pxy = params[s, P_PXY]
-        pyy = params[s, P_PYY]
-        for i in range(lo, hi):
-            if status[i] != ALIVE:
-                continue
-            lx = pos[0, i] - ox
-            ly = pos[1, i] - oy
-            lz = pos[2, i] - z0
-            ux = dirs[0, i]
-            uy = dirs[1, i]
-            uz = dirs[2, i]
-            t, ok = conic_intersect(c, k, lx, ly, lz, ux, uy, uz)
-            if not ok or not math.isfinite(t):
-                status[i] = MISSED
-                continue
-            hx = lx + t * ux
-            hy = ly + t * uy
-            hz = lz + t * uz
-            pos[0, i] = hx + ox
-            pos[1, i] = hy + oy
-            pos[2, i] = hz + z0
-            opl[i] += n1 * t
-            if hx * hx + hy * hy > sd2:
-                status[i] = VIGNETTED
-                continue
-            if inter == I_IMAGE or inter == I_PASS:
-                continue
-            if kind == K_IDEAL:
-                if uz == 0.0:
-                    status[i] = MISSED
-                    continue
-                ndx, ndy, ndz, phase = _ideal_deflect(ux, uy, uz, hx, hy, pxx, pxy, pyy)
-                dirs[0, i] = ndx
-                dirs[1, i] = ndy
-                dirs[2, i] = ndz
-                opl[i] -= n1 * phase
-                continue
-            if kind == K_CONIC:
-                nxv, nyv, nzv = _conic_normal(c, kk, hx, hy, hz)
-            else:
-                nxv = 0.0
-                nyv = 0.0
-                nzv = 1.0
-            ndx, ndy, ndz, tir = _redirect(ux, uy, uz, nxv, nyv, nzv, mu, inter == I_REFLECT)
-            if tir:
-                status[i] = TIR
-                continue
-            dirs[0, i] = ndx
-            dirs[1, i] = ndy
-            dirs[2, i] = ndz
+        sd2 = params[s, P_SD] * params[s, P_SD]
+        if kind == K_IDEAL and inter != I_IMAGE and inter != I_PASS:
+            _ideal_lanes(params[s, P_Z], params[s, P_DX], params[s, P_DY], sd2, n_med[s],
+                         params[s, P_PXX], params[s, P_PXY], params[s, P_PYY],
+                         px, py, pz, ux, uy, uz, ob, sb)
+        else:
+            c = params[s, P_C] if kind == K_CONIC else 0.0
+            _conic_lanes(c, 1.0 + params[s, P_K], params[s, P_Z], params[s, P_DX],
+                         params[s, P_DY], sd2, inter, n_med[s], n_med[s] / n_med[s + 1],
+                         px, py, pz, ux, uy, uz, ob, sb)
         if inter == I_IMAGE:
             break
-    for i in range(lo, hi):
-        if status[i] == ALIVE and not (math.isfinite(pos[0, i]) and math.isfinite(pos[1, i])
-                                       and math.isfinite(pos[2, i]) and math.isfinite(dirs[0, i])
-                                       and math.isfinite(dirs[1, i])
-                                       and math.isfinite(dirs[2, i])):
-            status[i] = FAILED
+    for i in range(sb.shape[0]):
+        if sb[i] == ALIVE and not (math.isfinite(px[i]) and math.isfinite(py[i])
+                                   and math.isfinite(pz[i]) and math.isfinite(ux[i])
+                                   and math.isfinite(uy[i]) and math.isfinite(uz[i])):
+            sb[i] = FAILED
+
+
+#: public, numba-callable name of the block kernel (for other stages' numba loops that trace
+#: their own chunk buffers, e.g. the render stage): same signature and contract as
+#: :func:`_quadric_block`; callers must check :func:`quadric_only` once, from Python.
+quadric_block = _quadric_block
 
 
 @njit(parallel=True, cache=True, error_model="numpy")
