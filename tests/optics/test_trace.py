@@ -295,3 +295,52 @@ def test_quadric_fast_path_equals_the_general_kernel():
         assert (f.status == g.status).all() and (g.status == K.VIGNETTED).any()
         assert np.array_equal(f.pos, g.pos) and np.array_equal(f.dir, g.dir)
         assert np.array_equal(f.opl_mm, g.opl_mm)
+
+
+def test_vectorised_fast_path_matches_general_kernel_for_every_status():
+    """The branch-free (SIMD) lanes of the fast path select per ray what the per-ray kernel
+    branches on: mirrors, rays that miss a small sphere, vignetting, TIR at a glass-air
+    plane, rays parallel to a plane, and rays that arrive already dead must all come out
+    bit-identical to the general kernel, status by status."""
+    rec = np.zeros((0, 3, 0))
+    rng = np.random.default_rng(7)
+    n = 4000
+    systems = (
+        # steep hyperboloid mirror, then a plane image
+        SequentialSystem((Interface(Conic(-12.0, -3.0), 0.0, AIR, 9.0, interaction="reflect"),
+                          Interface(Plane(), -30.0, AIR, interaction="image"))),
+        # a small glass sphere (many misses), a glass-air plane at a tilt-free TIR angle
+        SequentialSystem((Interface(Sphere(2.0), 0.0, Constant(1.5), 2.0),
+                          Interface(Sphere(-3.0), 1.0, Constant(1.9), 3.0),
+                          Interface(Plane(), 0.5, AIR, 5.0),
+                          Interface(Plane(), 4.0, AIR, interaction="image"))),
+        # inside glass towards a glass-air plane: TIR beyond 41.8 degrees
+        SequentialSystem((Interface(Plane(), 0.0, AIR, 6.0),
+                          Interface(Plane(), 2.0, AIR, interaction="image")),
+                         medium_before=Constant(1.5)),
+    )
+    counts = np.zeros(5, int)
+    for sys_ in systems:
+        kinds, params, aux, n_med, grin = sys_.pack(555.0)
+        ns = len(sys_.interfaces)
+        assert K.quadric_only(kinds, params, grin, 0, ns)
+        pos = np.vstack([rng.uniform(-4, 4, n), rng.uniform(-4, 4, n), np.full(n, -5.0)])
+        d = np.vstack([rng.normal(0, 0.5, n), rng.normal(0, 0.5, n), rng.uniform(0.2, 1, n)])
+        d[:, :50] = [[1.0], [0.0], [0.0]]  # parallel to every plane: must miss
+        d /= np.linalg.norm(d, axis=0)
+        b = RayBundle(pos, d, 555.0)
+        b.status[50:80] = K.VIGNETTED  # dead on arrival: untouched
+        g = b.copy()
+        K._trace_serial(kinds, params, aux, n_med, grin, 0, ns, g.pos, g.dir, g.opl_mm,
+                        g.status, rec)
+        f = b.copy()
+        K._quadric_serial(kinds, params, n_med, 0, ns, f.pos, f.dir, f.opl_mm, f.status)
+        assert np.array_equal(f.status, g.status)
+        assert np.array_equal(f.pos, g.pos) and np.array_equal(f.dir, g.dir)
+        assert np.array_equal(f.opl_mm, g.opl_mm)
+        assert np.array_equal(f.pos[:, 50:80], b.pos[:, 50:80])
+        assert (f.status[:50] != K.ALIVE).all()  # parallel rays never get through
+        alive = f.status == K.ALIVE
+        assert np.isfinite(f.pos[:, alive]).all() and np.isfinite(f.dir[:, alive]).all()
+        counts += np.bincount(f.status, minlength=5)
+    assert counts[K.ALIVE] and counts[K.MISSED] and counts[K.VIGNETTED] and counts[K.TIR]
