@@ -344,3 +344,30 @@ def test_vectorised_fast_path_matches_general_kernel_for_every_status():
         assert np.isfinite(f.pos[:, alive]).all() and np.isfinite(f.dir[:, alive]).all()
         counts += np.bincount(f.status, minlength=5)
     assert counts[K.ALIVE] and counts[K.MISSED] and counts[K.VIGNETTED] and counts[K.TIR]
+
+
+def test_measured_cornea_eye_splits_into_general_and_fast_runs_bit_identically():
+    """A keratoconic composite cornea in the Navarro eye (plus a spectacle lens) is traced
+    as per-ray runs for the composite surface and vectorised runs for the conics; the
+    result must equal the all-general kernel bit for bit."""
+    from vrr_clinic.optics.correction import Correction, SpheroCyl
+    from vrr_clinic.optics.sampling import disk_points
+
+    eye = load_eye("navarro", pupil_mm=5.0)
+    cone = CompositeSag(Conic(7.6, -0.3), {7: 0.002, 12: -0.001}, 4.0,
+                        bumps=((0.03, 0.5, -0.8, 0.9),))
+    sys_ = eye.with_cornea(cone).system(555.0, Correction(SpheroCyl(-1.5, -0.75, 20.0)))
+    kinds, params, aux, n_med, grin = sys_.pack(555.0)
+    ns = len(sys_.interfaces)
+    runs = K.trace_runs(kinds, params, grin, 0, ns)
+    assert [f for _, _, f in runs].count(False) == 1 and len(runs) == 3
+    assert runs[0][0] == 0 and runs[-1][1] == ns
+    x, y = disk_points(40_000, 3.5)
+    b = RayBundle.collimated(x, y, -20.0, field_deg=(2.0, 1.0), wavelength_nm=555.0)
+    g = b.copy()
+    K._trace_parallel(kinds, params, aux, n_med, grin, 0, ns, g.pos, g.dir, g.opl_mm,
+                      g.status, np.zeros((0, 3, 0)))
+    f = sys_.trace(b)  # through trace_kernel: split into runs
+    assert np.array_equal(f.status, g.status) and (f.status == K.ALIVE).sum() > 15_000
+    assert np.array_equal(f.pos, g.pos) and np.array_equal(f.dir, g.dir)
+    assert np.array_equal(f.opl_mm, g.opl_mm)

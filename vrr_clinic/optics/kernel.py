@@ -910,13 +910,39 @@ def _quadric_serial(kinds, params, n_med, start, stop, pos, dirs, opl, status):
                        pos, dirs, opl, status)
 
 
+def _fast_surfaces(kinds, params, grin, start, stop):
+    """Per surface of [start, stop): True where the fast path applies (an untilted,
+    unflipped conic, plane or ideal lens with homogeneous media on both sides)."""
+    sel = slice(start, stop)
+    return (np.isin(kinds[sel], (K_CONIC, K_PLANE, K_IDEAL)) & (params[sel, P_TILT] == 0.0)
+            & (params[sel, P_FLIP] == 0.0) & (grin[start:stop, G_FLAG] == 0.0)
+            & (grin[start + 1:stop + 1, G_FLAG] == 0.0))
+
+
 def quadric_only(kinds, params, grin, start, stop) -> bool:
     """True when surfaces [start, stop) are untilted conics, planes or ideal lenses in
     homogeneous media (the fast path)."""
-    sel = slice(start, stop)
-    return bool(np.isin(kinds[sel], (K_CONIC, K_PLANE, K_IDEAL)).all()
-                and not params[sel, P_TILT].any() and not params[sel, P_FLIP].any()
-                and not grin[start:stop + 1, G_FLAG].any())
+    return bool(_fast_surfaces(kinds, params, grin, start, stop).all())
+
+
+def trace_runs(kinds, params, grin, start, stop):
+    """Split surfaces [start, stop) into maximal runs ``(a, b, fast)`` for the two kernels.
+
+    The run list ends at the first image surface (rays stop there). A measured cornea in a
+    schematic eye is one general run (the spline surface, per ray) followed by one fast run
+    (posterior cornea, iris, lens, retina)."""
+    inter = params[start:stop, P_INTER]
+    img = np.nonzero(inter == I_IMAGE)[0]
+    if img.size:
+        stop = start + int(img[0]) + 1
+    fast = _fast_surfaces(kinds, params, grin, start, stop)
+    runs = []
+    a = start
+    for j in range(1, stop - start + 1):
+        if j == stop - start or fast[j] != fast[j - 1]:
+            runs.append((a, start + j, bool(fast[j - 1])))
+            a = start + j
+    return runs
 
 
 def trace_kernel(kinds, params, aux, n_med, grin, start, stop, pos, dirs, opl, status, rec):
@@ -924,12 +950,19 @@ def trace_kernel(kinds, params, aux, n_med, grin, start, stop, pos, dirs, opl, s
 
     ``pos``, ``dirs``: (3, N) float64; ``opl`` (N,), ``status`` (N,) uint8 are updated.
     ``rec`` is (S, 3, N) to record each surface hit or (0, 3, 0) for none. Parallel over
-    rays for large bundles, serial for small ones.
+    rays for large bundles, serial for small ones. Without recording, runs of fast-path
+    surfaces (:func:`trace_runs`) go through the vectorised block kernel and the rest
+    through the per-ray kernel; the results are the same bit for bit.
     """
     par = pos.shape[1] >= PARALLEL_MIN_RAYS
-    if rec.shape[0] == 0 and quadric_only(kinds, params, grin, start, stop):
-        fn = _quadric_parallel if par else _quadric_serial
-        fn(kinds, params, n_med, start, stop, pos, dirs, opl, status)
+    if rec.shape[0] == 0 and stop > start:
+        for a, b, fast in trace_runs(kinds, params, grin, start, stop):
+            if fast:
+                fn = _quadric_parallel if par else _quadric_serial
+                fn(kinds, params, n_med, a, b, pos, dirs, opl, status)
+            else:
+                fn = _trace_parallel if par else _trace_serial
+                fn(kinds, params, aux, n_med, grin, a, b, pos, dirs, opl, status, rec)
         return
     fn = _trace_parallel if par else _trace_serial
     fn(kinds, params, aux, n_med, grin, start, stop, pos, dirs, opl, status, rec)
