@@ -77,6 +77,10 @@ def code_version(*modules: str) -> str:
     return h.hexdigest()[:16]
 
 
+#: entry header: a version tag, then the SHA-256 of the pickled payload (damage -> a miss)
+_MAGIC = b"VRRCACHE1\n"
+
+
 class StageCache:
     """Pickle store under ``root/<key[:2]>/<key>.pkl``; ``None`` root disables caching."""
 
@@ -97,8 +101,12 @@ class StageCache:
             self.misses += 1
             return False, None
         try:
-            with open(p, "rb") as f:
-                value = pickle.load(f)
+            raw = p.read_bytes()
+            head, digest, payload = raw[:len(_MAGIC)], raw[len(_MAGIC):len(_MAGIC) + 32], \
+                raw[len(_MAGIC) + 32:]
+            if head != _MAGIC or hashlib.sha256(payload).digest() != digest:
+                raise ValueError("checksum mismatch (damaged or old-format entry)")
+            value = pickle.loads(payload)
         except Exception as exc:  # noqa: BLE001 - a damaged entry is just a miss
             log.warning("cache entry %s unreadable (%s); recomputing", p.name, exc)
             self.misses += 1
@@ -111,6 +119,7 @@ class StageCache:
             return
         p = self._path(key)
         p.parent.mkdir(parents=True, exist_ok=True)
+        payload = pickle.dumps(value, protocol=pickle.HIGHEST_PROTOCOL)
         with atomic_path(p) as tmp:
             with open(tmp, "wb") as f:
-                pickle.dump(value, f, protocol=pickle.HIGHEST_PROTOCOL)
+                f.write(_MAGIC + hashlib.sha256(payload).digest() + payload)

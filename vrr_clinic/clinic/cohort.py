@@ -51,7 +51,16 @@ _DROP_DEID = ("source", "exam_date", "report")
 
 def open_db(path: str | Path) -> sqlite3.Connection:
     p = Path(path)
+    if p.exists() and not p.is_file():
+        raise UserError(f"results database {p} is not a regular file")
     p.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        return _open_db(p)
+    except sqlite3.DatabaseError as exc:
+        raise UserError(f"{p}: not a vrr cohort database ({exc})") from None
+
+
+def _open_db(p: Path) -> sqlite3.Connection:
     con = sqlite3.connect(str(p), timeout=60)
     con.execute("PRAGMA journal_mode=WAL")
     con.execute("PRAGMA synchronous=NORMAL")
@@ -304,14 +313,17 @@ def export_results(db: str | Path, output: str | Path, *, deidentify: bool = Fal
         raise UserError(f"results database not found: {dbp}")
     con = sqlite3.connect(str(dbp))
     try:
-        try:
-            cur = con.execute("SELECT * FROM results ORDER BY patient_id")
-        except sqlite3.DatabaseError as exc:
-            raise UserError(f"{dbp}: not a vrr cohort database ({exc})") from None
+        cur = con.execute("SELECT * FROM results ORDER BY patient_id")
         cols = [d[0] for d in cur.description]
         rows = [list(r) for r in cur]
+    except (sqlite3.DatabaseError, UnicodeDecodeError) as exc:
+        raise UserError(f"{dbp}: not a vrr cohort database "
+                        f"({' '.join(str(exc).split())[:120]})") from None
     finally:
         con.close()
+    missing = {"patient_id", "error", "source"} - set(cols)
+    if missing:
+        raise UserError(f"{dbp}: not a vrr cohort database (no column {sorted(missing)[0]})")
     if deidentify:
         key = load_key(key_file)
         i = cols.index("patient_id")
@@ -360,8 +372,14 @@ def cohort_summary_pdf(db: str | Path, output: str | Path, *, deidentify: bool =
         cur = con.execute("SELECT * FROM results ORDER BY patient_id")
         cols = [d[0] for d in cur.description]
         rows = [dict(zip(cols, r, strict=True)) for r in cur]
+    except (sqlite3.DatabaseError, UnicodeDecodeError) as exc:
+        raise UserError(f"{dbp}: not a vrr cohort database "
+                        f"({' '.join(str(exc).split())[:120]})") from None
     finally:
         con.close()
+    missing = {c for c, _ in RESULT_COLUMNS} - set(cols)
+    if missing:
+        raise UserError(f"{dbp}: not a vrr cohort database (no column {sorted(missing)[0]})")
     if deidentify:
         key = load_key(key_file)
         for r in rows:

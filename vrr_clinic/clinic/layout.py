@@ -4,7 +4,9 @@ works without the repository's ``reports/`` folder."""
 from __future__ import annotations
 
 import copy
+import math
 import os
+import re
 import tomllib
 from pathlib import Path
 
@@ -33,6 +35,36 @@ def layout_path() -> Path:
     return Path(__file__).resolve().parents[2] / "reports" / "layout.toml"
 
 
+_COLOUR_RE = re.compile(r"^#[0-9a-fA-F]{6}$")
+
+
+def _checked(p: Path, sect: str, key: str, v, default):
+    """``v`` if it has the default's type and a plausible value, else a UserError."""
+    where = f"report layout {p}: {sect}.{key}"
+    if isinstance(default, bool) or isinstance(v, bool):
+        raise UserError(f"{where} must not be a boolean")
+    if isinstance(default, float):
+        if not isinstance(v, (int, float)) or not (math.isfinite(v) and 0 <= v <= 1000):
+            raise UserError(f"{where} must be a number 0..1000")
+        return float(v)
+    if isinstance(default, int):
+        if not isinstance(v, int) or not 30 <= v <= 2400:
+            raise UserError(f"{where} must be an integer 30..2400")
+        return v
+    if not isinstance(v, str) or not v.strip() or len(v) > 200:
+        raise UserError(f"{where} must be a non-empty string")
+    if (sect == "colours" or key == "header_rule") and not _COLOUR_RE.match(v):
+        raise UserError(f"{where} must be a colour #rrggbb, got {v[:20]!r}")
+    if sect == "fonts":
+        from reportlab.pdfbase import pdfmetrics
+
+        known = set(pdfmetrics.standardFonts) | set(pdfmetrics.getRegisteredFontNames())
+        if v not in known:
+            raise UserError(f"{where}: unknown font {v[:40]!r} (standard PDF fonts: "
+                            "Helvetica, Times-Roman, Courier and their -Bold variants)")
+    return v
+
+
 def load_layout(path: str | Path | None = None) -> dict:
     """Defaults overlaid with the layout TOML (if it exists)."""
     out = copy.deepcopy(DEFAULTS)
@@ -43,15 +75,15 @@ def load_layout(path: str | Path | None = None) -> dict:
         return out
     try:
         data = tomllib.loads(p.read_text(encoding="utf-8"))
-    except tomllib.TOMLDecodeError as exc:
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise UserError(f"report layout {p} is not valid TOML: {exc}") from None
     for sect, vals in data.items():
         if sect not in out or not isinstance(vals, dict):
-            raise UserError(f"report layout {p}: unknown section [{sect}]")
+            raise UserError(f"report layout {p}: unknown section [{str(sect)[:40]}]")
         for k, v in vals.items():
             if k not in out[sect]:
-                raise UserError(f"report layout {p}: unknown key {sect}.{k}")
-            out[sect][k] = v
+                raise UserError(f"report layout {p}: unknown key {sect}.{str(k)[:40]}")
+            out[sect][k] = _checked(p, sect, k, v, DEFAULTS[sect][k])
     if str(out["page"]["size"]).lower() not in ("a4", "letter"):
         raise UserError(f"report layout {p}: page.size must be A4 or letter")
     return out

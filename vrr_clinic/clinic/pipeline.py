@@ -295,6 +295,14 @@ def _progress(enabled: bool, n: int):
 
     from ..cliutil import console
 
-    return Progress(TextColumn("{task.description}"), BarColumn(),
-                    TextColumn("{task.completed}/{task.total}"), TimeElapsedColumn(),
-                    console=console, transient=False)
+    class _Progress(Progress):
+        """On failure the bar is erased, so the error stays the only stderr line."""
+
+        def __exit__(self, exc_type, exc, tb):
+            if exc_type is not None:
+                self.live.transient = True
+            return super().__exit__(exc_type, exc, tb)
+
+    return _Progress(TextColumn("{task.description}"), BarColumn(),
+                     TextColumn("{task.completed}/{task.total}"), TimeElapsedColumn(),
+                     console=console, transient=False)

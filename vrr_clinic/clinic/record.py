@@ -269,7 +269,12 @@ def find_patients(source: str | Path) -> list[Path]:
         return out
     if src.suffix.lower() != ".csv":
         raise UserError(f"cohort source must be a folder or a .csv list, got {src}")
-    rows = list(csv.reader(src.read_text(encoding="utf-8").splitlines()))
+    try:
+        rows = list(csv.reader(src.read_text(encoding="utf-8").splitlines()))
+    except UnicodeDecodeError:
+        raise UserError(f"{src}: the cohort list is not UTF-8 text") from None
+    except csv.Error as exc:
+        raise UserError(f"{src}: not a readable CSV list ({exc})") from None
     rows = [r for r in rows if r and r[0].strip() and not r[0].lstrip().startswith("#")]
     if not rows:
         raise UserError(f"{src}: the CSV lists no patients")
@@ -279,7 +284,11 @@ def find_patients(source: str | Path) -> list[Path]:
         col = header.index("path")
         rows = rows[1:]
     paths = []
-    for r in rows:
+    for n, r in enumerate(rows, start=1):
+        if len(r) <= col or not r[col].strip():
+            raise UserError(f"{src}: row {n} has no '{header[col] if col else 'path'}' value")
+        if "\x00" in r[col]:
+            raise UserError(f"{src}: row {n} contains a NUL byte")
         q = Path(r[col].strip())
         paths.append(q if q.is_absolute() else (src.parent / q))
     return paths

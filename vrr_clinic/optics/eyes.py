@@ -305,15 +305,28 @@ def schematic_eye(name: str, accommodation_D: float = 0.0, pupil_mm: float = 4.0
 _MEDIA_NAMES = ("cornea", "aqueous", "lens", "vitreous")
 
 
-def _num(d: dict, key: str, where: str, default=None, required=False):
+def _num(d: dict, key: str, where: str, default=None, required=False, limit=None):
     if key not in d:
         if required:
             raise UserError(f"{where}: missing {key}")
         return default
     v = d[key]
     if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-        raise UserError(f"{where}: {key} must be a finite number, got {v!r}")
+        raise UserError(f"{where}: {key} must be a finite number, got {_short(v)}")
+    if limit is not None and abs(v) > limit:
+        raise UserError(f"{where}: {key} = {v:g} is implausible (|{key}| <= {limit:g})")
     return float(v)
+
+
+def _short(v) -> str:
+    """repr(v), cut to a readable length for one-line error messages."""
+    r = repr(v)
+    return r if len(r) <= 60 else r[:57] + "..."
+
+
+#: plausibility limits of eye-file values (mm, or unitless for conics)
+_EYE_LIMITS = {"radius": 1000.0, "thickness": 100.0, "semi_diameter": 50.0, "conic": 100.0,
+               "decenter": 10.0}
 
 
 def eye_from_toml(data: dict, source: str = "eye file") -> Eye:
@@ -333,8 +346,10 @@ def eye_from_toml(data: dict, source: str = "eye file") -> Eye:
         unknown = set(s) - known
         if unknown:
             raise UserError(f"{where}: unknown key(s) {', '.join(sorted(unknown))}")
-        stop = bool(s.get("stop", False))
-        t = _num(s, "thickness_mm", where, required=True)
+        stop = s.get("stop", False)
+        if not isinstance(stop, bool):
+            raise UserError(f"{where}: stop must be true or false, got {_short(stop)}")
+        t = _num(s, "thickness_mm", where, required=True, limit=_EYE_LIMITS["thickness"])
         if t < 0:
             raise UserError(f"{where}: thickness_mm must be >= 0, got {t:g}")
         if "medium" in s:
@@ -352,19 +367,27 @@ def eye_from_toml(data: dict, source: str = "eye file") -> Eye:
         else:
             raise UserError(f"{where}: give index_after or medium")
         if "radius_x_mm" in s or "radius_y_mm" in s:
-            rx = _num(s, "radius_x_mm", where, required=True)
-            ry = _num(s, "radius_y_mm", where, required=True)
-            surf: Surface = Biconic(rx, ry, _num(s, "conic_x", where, 0.0),
-                                    _num(s, "conic_y", where, 0.0), _num(s, "axis_deg", where, 0.0))
+            lim, q = _EYE_LIMITS["radius"], _EYE_LIMITS["conic"]
+            rx = _num(s, "radius_x_mm", where, required=True, limit=lim)
+            ry = _num(s, "radius_y_mm", where, required=True, limit=lim)
+            if rx == 0 or ry == 0:
+                raise UserError(f"{where}: radius_x_mm and radius_y_mm must be non-zero")
+            surf: Surface = Biconic(rx, ry, _num(s, "conic_x", where, 0.0, limit=q),
+                                    _num(s, "conic_y", where, 0.0, limit=q),
+                                    _num(s, "axis_deg", where, 0.0, limit=360.0))
         else:
-            r = _num(s, "radius_mm", where, 0.0)
-            surf = Plane() if r == 0 else Conic(r, _num(s, "conic", where, 0.0))
-        sd = _num(s, "semi_diameter_mm", where, 4.0 if stop else 8.0)
+            r = _num(s, "radius_mm", where, 0.0, limit=_EYE_LIMITS["radius"])
+            surf = Plane() if r == 0 else Conic(r, _num(s, "conic", where, 0.0,
+                                                        limit=_EYE_LIMITS["conic"]))
+        sd = _num(s, "semi_diameter_mm", where, 4.0 if stop else 8.0,
+                  limit=_EYE_LIMITS["semi_diameter"])
         if sd <= 0:
             raise UserError(f"{where}: semi_diameter_mm must be positive")
         dec = s.get("decenter_mm", [0.0, 0.0])
         if not (isinstance(dec, list) and len(dec) == 2):
             raise UserError(f"{where}: decenter_mm must be [x, y]")
+        dec = [_num({"decenter_mm": v}, "decenter_mm", where, limit=_EYE_LIMITS["decenter"])
+               for v in dec]
         ifs.append(Interface(surf, t, medium, sd, stop=stop,
                              interaction="pass" if stop else "refract",
                              decenter_mm=(float(dec[0]), float(dec[1])),
@@ -374,12 +397,23 @@ def eye_from_toml(data: dict, source: str = "eye file") -> Eye:
     ret = data.get("retina", {})
     if not isinstance(ret, dict):
         raise UserError(f"{source}: [retina] must be a table")
-    rr = _num(ret, "radius_mm", f"{source}: retina", 0.0)
+    rr = _num(ret, "radius_mm", f"{source}: retina", 0.0, limit=_EYE_LIMITS["radius"])
+    if 0 < abs(rr) < 1.0:
+        raise UserError(f"{source}: retina radius_mm = {rr:g} is implausible (|r| >= 1 mm)")
     retina = Plane() if rr == 0 else Conic(rr)
     ifs.append(Interface(retina, 0.0, ifs[-1].medium_after, 15.0 if rr == 0 else abs(rr),
                          interaction="image", name="retina"))
     wl = _num(data, "wavelength_nm", source, 589.3)
-    return Eye(name, tuple(ifs), reference_wavelength_nm=wl)
+    if not 350.0 <= wl <= 1100.0:
+        raise UserError(f"{source}: wavelength_nm = {wl:g} is outside 350..1100 nm")
+    eye = Eye(name, tuple(ifs), reference_wavelength_nm=wl)
+    try:  # an eye must image: refuse afocal / degenerate systems here, not in a stage
+        p = eye.system(wl).paraxial(wl)
+    except ValueError as exc:
+        raise UserError(f"{source}: not an imaging eye ({exc})") from None
+    if not (math.isfinite(p.power_D) and p.power_D > 0):
+        raise UserError(f"{source}: the eye has no positive finite power ({p.power_D:g} D)")
+    return eye
 
 
 def load_eye(name_or_path: str | Path, accommodation_D: float = 0.0, pupil_mm: float = 4.0

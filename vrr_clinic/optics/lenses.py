@@ -36,7 +36,7 @@ def parse_lens_table(text: str, source: str = "lens table") -> np.ndarray:
         parts = line.split()
         if len(parts) != 4:
             raise UserError(f"{source}: line {ln}: expected 4 numbers "
-                            "(radius thickness index aperture), got {len(parts)}")
+                            f"(radius thickness index aperture), got {len(parts)}")
         try:
             vals = [float(v) for v in parts]
         except ValueError:
@@ -95,7 +95,15 @@ def lens_from_table(rows: np.ndarray, name: str = "lens", aperture_mm: float | N
     ifs.append(Interface(Plane(), 0.0, ifs[-1].medium_after, 1e6, interaction="image",
                          name="film"))
     sys_ = SequentialSystem(tuple(ifs), AIR, 0.0, name)
-    bfd = sys_.paraxial(wavelength_nm).bfd_mm if film_distance_mm is None else film_distance_mm
+    if film_distance_mm is None:
+        try:
+            bfd = sys_.paraxial(wavelength_nm).bfd_mm
+        except ValueError as exc:  # afocal or degenerate table
+            raise UserError(f"{name}: cannot place the film ({exc})") from None
+        if not math.isfinite(bfd):
+            raise UserError(f"{name}: the lens has no finite back focal distance")
+    else:
+        bfd = film_distance_mm
     return sys_.with_interface(len(ifs) - 2, thickness_mm=float(bfd))
 
 

@@ -402,11 +402,42 @@ class PSFResult:
         return Path(path)
 
 
+def _check_npz_sizes(p: Path, max_elements: int = 64 * 1024 * 1024) -> None:
+    """Refuse an .npz whose arrays declare more than ``max_elements`` (a zip bomb) before
+    anything is decompressed: only the .npy headers are read."""
+    import zipfile
+
+    from numpy.lib import format as npf
+
+    with zipfile.ZipFile(p) as zf:
+        for info in zf.infolist():
+            with zf.open(info) as fh:
+                version = npf.read_magic(fh)
+                read = npf.read_array_header_1_0 if version == (1, 0) else \
+                    npf.read_array_header_2_0
+                shape, _, dtype = read(fh)
+            n = math.prod(int(v) for v in shape)
+            if n > max_elements or dtype.hasobject:
+                raise ValueError(f"array {info.filename} is {shape} {dtype}: refused")
+
+
 def load_psf_npz(path: str | Path) -> tuple[np.ndarray, dict]:
     """(psf, metadata) from a PSF saved with :meth:`PSFResult.save_npz`."""
-    with np.load(path) as z:
-        psf = z["psf"]
-        meta = {k: z[k].item() for k in z.files if k not in ("psf", "rgb")}
+    from ..errors import require_file
+
+    p = require_file(path, "PSF file")
+    try:
+        _check_npz_sizes(p)
+        with np.load(p, allow_pickle=False) as z:
+            if not hasattr(z, "files"):
+                raise ValueError("not an .npz archive")
+            psf = np.asarray(z["psf"], dtype=np.float64)
+            meta = {k: z[k].item() for k in z.files if k not in ("psf", "rgb")}
+    except Exception as exc:  # noqa: BLE001 - zipfile/numpy raise many kinds on bad files
+        msg = " ".join(str(exc).split())[:120] or type(exc).__name__
+        raise UserError(f"cannot read PSF file {p}: {msg}") from None
+    if psf.ndim != 2 or min(psf.shape) < 1 or not np.isfinite(psf).all() or (psf < 0).any():
+        raise UserError(f"PSF file {p}: 'psf' must be a finite, non-negative 2-D array")
     return psf, meta
 
 

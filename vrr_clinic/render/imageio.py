@@ -30,9 +30,12 @@ def read_exr(path: str | Path, channel: str | None = None) -> np.ndarray:
     """Read one channel (default: the first) of an EXR as float64 (H, W)."""
     import OpenEXR
 
+    from ..safeinput import exr_header
+
     p = Path(path)
     if not p.is_file():
         raise UserError(f"EXR file not found: {p}")
+    exr_header(p, "EXR file")  # size cap before any pixel is decoded
     try:
         with OpenEXR.File(str(p)) as f:
             ch = f.channels()
@@ -43,8 +46,12 @@ def read_exr(path: str | Path, channel: str | None = None) -> np.ndarray:
     except UserError:
         raise
     except Exception as exc:
-        raise UserError(f"cannot read EXR file {p}: {exc}") from None
-    return px if px.ndim == 2 else px[..., 0]
+        msg = " ".join(str(exc).split())[:200] or type(exc).__name__
+        raise UserError(f"cannot read EXR file {p}: {msg}") from None
+    px = px if px.ndim == 2 else px[..., 0]
+    if not np.isfinite(px).all():
+        raise UserError(f"EXR file {p} contains non-finite values")
+    return px
 
 
 def tone_map(image: np.ndarray, exposure: float | None = None) -> np.ndarray:

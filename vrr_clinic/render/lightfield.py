@@ -128,6 +128,12 @@ def save_light_field(lf: LightField, directory: str | Path) -> Path:
     return out
 
 
+#: caps of a light field read from disk: views per axis, slice pixels per side, samples
+MAX_LF_VIEWS = 64
+MAX_LF_SIDE = 4096
+MAX_LF_SAMPLES = 64 * 1024 * 1024  # float32: 256 MiB
+
+
 def load_light_field(directory: str | Path) -> LightField:
     """Read a light field directory written by :func:`save_light_field` (or by hand)."""
     d = Path(directory)
@@ -136,22 +142,37 @@ def load_light_field(directory: str | Path) -> LightField:
         raise UserError(f"light field description not found: {meta_path}")
     try:
         m = tomllib.loads(meta_path.read_text(encoding="utf-8"))
+        if not isinstance(m.get("n_uv"), list) or not isinstance(m.get("n_st"), list):
+            raise TypeError("n_uv and n_st must be [a, b] lists")
         nu, nv = (int(x) for x in m["n_uv"])
         ns, nt = (int(x) for x in m["n_st"])
         uvd, std = float(m["uv_distance_m"]), float(m["st_distance_m"])
         uvs = tuple(float(x) for x in m["uv_size_m"])
         sts = tuple(float(x) for x in m["st_size_m"])
         pattern = str(m.get("slices", "view_{iu:03d}_{iv:03d}.exr"))
-    except (tomllib.TOMLDecodeError, KeyError, TypeError, ValueError) as exc:
-        raise UserError(f"light field description {meta_path} is invalid: {exc}") from None
-    if not (0 < uvd < std) or not all(math.isfinite(x) and x > 0 for x in uvs + sts):
+    except (tomllib.TOMLDecodeError, KeyError, TypeError, ValueError, OverflowError,
+            UnicodeDecodeError) as exc:
+        msg = " ".join(str(exc).split())[:160]
+        raise UserError(f"light field description {meta_path} is invalid: {msg}") from None
+    if not (math.isfinite(std) and 0 < uvd < std) or len(uvs) != 2 or len(sts) != 2 \
+            or not all(math.isfinite(x) and x > 0 for x in uvs + sts):
         raise UserError(f"light field {meta_path}: need 0 < uv_distance_m < st_distance_m "
-                        "and positive sizes")
+                        "and positive sizes [x, y]")
+    if not (1 <= nu <= MAX_LF_VIEWS and 1 <= nv <= MAX_LF_VIEWS and 2 <= ns <= MAX_LF_SIDE
+            and 2 <= nt <= MAX_LF_SIDE and nu * nv * ns * nt <= MAX_LF_SAMPLES):
+        raise UserError(f"light field {meta_path}: n_uv = [{nu}, {nv}], n_st = [{ns}, {nt}] "
+                        f"are outside 1..{MAX_LF_VIEWS} views and 2..{MAX_LF_SIDE} pixels per "
+                        f"side, {MAX_LF_SAMPLES:,} samples in all")
     data = np.zeros((nu, nv, nt, ns), dtype=np.float32)
     base = meta_path.parent
     for iu in range(nu):
         for iv in range(nv):
-            img = read_exr(base / pattern.format(iu=iu, iv=iv))
+            try:
+                name = pattern.format(iu=iu, iv=iv)
+            except (KeyError, IndexError, ValueError, AttributeError):
+                raise UserError(f"light field {meta_path}: bad slices pattern "
+                                f"{pattern[:60]!r}") from None
+            img = read_exr(base / name)
             if img.shape != (nt, ns):
                 raise UserError(f"light field slice ({iu}, {iv}) is {img.shape[1]}x"
                                 f"{img.shape[0]}, expected {ns}x{nt}")

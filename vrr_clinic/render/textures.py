@@ -44,6 +44,9 @@ def read_exr_luminance(path: Path) -> np.ndarray:
     """Linear luminance (H, W) float64 from an EXR file."""
     import OpenEXR
 
+    from ..safeinput import exr_header
+
+    exr_header(path, "EXR texture")  # size cap before any pixel is decoded
     try:
         with OpenEXR.File(str(path)) as f:
             ch = f.channels()
@@ -64,7 +67,8 @@ def read_exr_luminance(path: Path) -> np.ndarray:
     except UserError:
         raise
     except Exception as exc:  # OpenEXR raises plain exceptions for corrupt files
-        raise UserError(f"cannot read EXR texture {path}: {exc}") from None
+        msg = " ".join(str(exc).split())[:200] or type(exc).__name__
+        raise UserError(f"cannot read EXR texture {path}: {msg}") from None
     if img.ndim != 2 or img.size == 0:
         raise UserError(f"EXR texture {path} has no 2-D image channel")
     if not np.all(np.isfinite(img)):
@@ -79,19 +83,23 @@ def read_image_luminance(path: Path) -> np.ndarray:
         raise UserError(f"texture file not found: {path}")
     if path.suffix.lower() == ".exr":
         return read_exr_luminance(path)
-    import cv2
+    from ..safeinput import imread
 
-    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if img is None:
-        raise UserError(f"cannot read image texture {path} (corrupt or unsupported)")
+    img = imread(path, None, "image texture")  # size cap, one-line decoder errors
     scale = 65535.0 if img.dtype == np.uint16 else 255.0 if img.dtype == np.uint8 else 1.0
     v = img.astype(np.float64) / scale
+    if v.ndim == 3 and v.shape[2] in (1, 2):
+        v = v[..., 0]
     if v.ndim == 3:
         if v.shape[2] == 4:
             v = v[..., :3]
         lin = srgb_to_linear(v) if scale > 1 else v
-        return 0.0722 * lin[..., 0] + 0.7152 * lin[..., 1] + 0.2126 * lin[..., 2]  # BGR
-    return srgb_to_linear(v) if scale > 1 else v
+        out = 0.0722 * lin[..., 0] + 0.7152 * lin[..., 1] + 0.2126 * lin[..., 2]  # BGR
+    else:
+        out = srgb_to_linear(v) if scale > 1 else v
+    if not np.isfinite(out).all():
+        raise UserError(f"image texture {path} contains non-finite values")
+    return out
 
 
 def resolve_texture_path(spec: str, base_dir: Path | None) -> Path:

@@ -17,6 +17,7 @@ reconstruction produces, so maps and indices are computed identically.
 
 from __future__ import annotations
 
+import math
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -55,6 +56,18 @@ def _num(s: str) -> float:
     return float(s.strip().replace(",", "."))
 
 
+def _header_num(s: str, what: str, origin: str) -> float:
+    try:
+        return _num(s)
+    except ValueError:
+        raise UserError(f"{origin}: CSO header {what} is not a number: {s.strip()[:40]!r}") \
+            from None
+
+
+#: most rings x semi-meridians a CSO export may declare (real devices: 24-32 x 256)
+MAX_CSO_POINTS = 256 * 4096
+
+
 _K_RE = re.compile(r"^\s*(K[12])\s*=\s*([-0-9.,]+)\s*D\s*@\s*([-0-9.,]+)")
 
 
@@ -69,8 +82,8 @@ def parse_cso(text: str, origin: str = "<string>") -> CSOExam:
     for ln in lines[:last_dash]:
         m = _K_RE.match(ln)
         if m:
-            simk[f"{m.group(1).lower()}_D"] = _num(m.group(2))
-            simk[f"{m.group(1).lower()}_axis_deg"] = _num(m.group(3))
+            simk[f"{m.group(1).lower()}_D"] = _header_num(m.group(2), m.group(1), origin)
+            simk[f"{m.group(1).lower()}_axis_deg"] = _header_num(m.group(3), m.group(1), origin)
             continue
         for sep in (":", "="):
             if sep in ln:
@@ -81,11 +94,17 @@ def parse_cso(text: str, origin: str = "<string>") -> CSOExam:
     for k, v in header.items():
         kl = k.lower()
         if "anelli" in kl or "rings" in kl:
-            n_r = int(_num(v))
+            n_r = _header_num(v, "ring count", origin)
         elif "semimeridian" in kl:
-            n_m = int(_num(v))
+            n_m = _header_num(v, "semi-meridian count", origin)
     if not n_r or not n_m:
         raise UserError(f"{origin}: CSO header lacks the ring / semi-meridian counts")
+    if not (math.isfinite(n_r) and math.isfinite(n_m) and n_r == int(n_r) and n_m == int(n_m)
+            and 2 <= n_r and 8 <= n_m
+            and n_r * n_m <= MAX_CSO_POINTS):
+        raise UserError(f"{origin}: CSO header counts {n_r:g} rings x {n_m:g} semi-meridians "
+                        f"are impossible (>= 2 x 8, at most {MAX_CSO_POINTS:,} points)")
+    n_r, n_m = int(n_r), int(n_m)
     try:
         vals = np.array([_num(s) for s in lines[last_dash + 1:] if s.strip()])
     except ValueError:
@@ -99,6 +118,11 @@ def parse_cso(text: str, origin: str = "<string>") -> CSOExam:
     miss = (rho == -1) | (elev == -1) | ~np.isfinite(rho) | ~np.isfinite(elev) | (rho < 0)
     rho = np.where(miss, np.nan, rho)
     sag = np.where(miss, np.nan, -elev)
+    # physically impossible points (beyond a 10 mm cornea radius, or sag outside -1..4 mm)
+    # are unreadable data, not measurements: treat them as missing
+    bad = (rho > 10.0) | (np.abs(sag) > 4.0) | (sag < -1.0)
+    rho = np.where(bad, np.nan, rho)
+    sag = np.where(bad, np.nan, sag)
     if np.isfinite(rho).sum() < 50:
         raise UserError(f"{origin}: fewer than 50 valid points in the CSO export")
     if "k1_D" in simk and "k2_D" in simk:

@@ -281,19 +281,30 @@ def _num(tbl: dict, key: str, what: str, default=None) -> float:
     return float(v)
 
 
+#: largest camera image a device file may declare (pixels per side)
+MAX_CAMERA_PX = 16384
+
+
 def _parse_device(data: dict, origin: str) -> Device:
     dev = data.get("device", {})
     cam_t = data.get("camera")
     pl_t = data.get("placido")
     if cam_t is None or pl_t is None:
         raise UserError(f"device file {origin}: needs [camera] and [placido] tables")
+    for tbl, nm in ((dev, "device"), (cam_t, "camera"), (pl_t, "placido")):
+        if not isinstance(tbl, dict):
+            raise UserError(f"device file {origin}: [{nm}] must be a table")
     wd = _num(dev, "working_distance_mm", "device")
-    if wd <= 0:
-        raise UserError("device file: device.working_distance_mm must be > 0")
+    if not 1.0 <= wd <= 1000.0:
+        raise UserError(f"device file: device.working_distance_mm = {wd:g} is outside "
+                        "1..1000 mm")
     w = int(_num(cam_t, "width_px", "camera"))
     h = int(_num(cam_t, "height_px", "camera"))
     if w < 16 or h < 16:
         raise UserError("device file: camera image must be at least 16 x 16 px")
+    if w > MAX_CAMERA_PX or h > MAX_CAMERA_PX:
+        raise UserError(f"device file: camera image {w:.6g} x {h:.6g} px is larger than "
+                        f"{MAX_CAMERA_PX} px per side")
     if "focal_px" in cam_t:
         fx = fy = _num(cam_t, "focal_px", "camera")
     elif "focal_length_mm" in cam_t:
@@ -304,8 +315,8 @@ def _parse_device(data: dict, origin: str) -> Device:
     else:
         fx = _num(cam_t, "focal_x_px", "camera")
         fy = _num(cam_t, "focal_y_px", "camera")
-    if fx <= 0 or fy <= 0:
-        raise UserError("device file: camera focal length must be > 0")
+    if not (0 < fx <= 1e7 and 0 < fy <= 1e7):
+        raise UserError("device file: camera focal length must be > 0 (and <= 1e7 px)")
     cx = _num(cam_t, "cx_px", "camera", default=(w - 1) / 2.0)
     cy = _num(cam_t, "cy_px", "camera", default=(h - 1) / 2.0)
     camera = Camera(w, h, fx, fy, cx, cy, -wd)
@@ -317,7 +328,7 @@ def _parse_device(data: dict, origin: str) -> Device:
     try:
         pr = [float(p[0]) for p in prof]
         pz = [float(p[1]) + zoff for p in prof]
-    except (TypeError, ValueError, IndexError):
+    except (TypeError, ValueError, IndexError, KeyError):
         raise UserError("device file: placido.profile_mm must be a list of [radius_mm, z_mm]") from None
     if any(not math.isfinite(v) for v in pr + pz) or min(pr) < 0:
         raise UserError("device file: placido.profile_mm has a negative or non-finite value")
@@ -325,27 +336,37 @@ def _parse_device(data: dict, origin: str) -> Device:
     edges_r: list[float] = []
     edges_z: list[float] = []
     pols: list[int] = []
+    edge_tables = pl_t.get("edge", [])
+    if not isinstance(edge_tables, list) or not all(isinstance(e, dict) for e in edge_tables):
+        raise UserError("device file: placido.edge must be an array of tables "
+                        "([[placido.edge]])")
+    if "edges_mm" in pl_t and not isinstance(pl_t["edges_mm"], list):
+        raise UserError("device file: placido.edges_mm must be a list of [radius_mm, z_mm]")
+    if len(pl_t.get("edges_mm", [])) + len(edge_tables) > 256 or len(prof) > 4096:
+        raise UserError("device file: more than 256 ring edges or 4096 profile points")
     if "edges_mm" in pl_t:
         first = pl_t.get("first_polarity", "dark_to_bright")
-        if first not in _POLARITY_NAMES:
+        if not isinstance(first, str) or first not in _POLARITY_NAMES:
             raise UserError(f"device file: placido.first_polarity must be one of {list(_POLARITY_NAMES)}")
         p0 = _POLARITY_NAMES[first]
         for i, e in enumerate(pl_t["edges_mm"]):
             try:
                 edges_r.append(float(e[0]))
                 edges_z.append(float(e[1]) + zoff)
-            except (TypeError, ValueError, IndexError):
+            except (TypeError, ValueError, IndexError, KeyError):
                 raise UserError("device file: placido.edges_mm must be a list of [radius_mm, z_mm]") from None
             pols.append(p0 if i % 2 == 0 else -p0)
-    for e in pl_t.get("edge", []):
+    for e in edge_tables:
         edges_r.append(_num(e, "radius_mm", "placido.edge"))
         edges_z.append(_num(e, "z_mm", "placido.edge") + zoff)
         pol = e.get("polarity", "dark_to_bright")
-        if pol not in _POLARITY_NAMES:
+        if not isinstance(pol, str) or pol not in _POLARITY_NAMES:
             raise UserError(f"device file: edge polarity must be one of {list(_POLARITY_NAMES)}")
         pols.append(_POLARITY_NAMES[pol])
     if len(edges_r) < 2:
         raise UserError("device file: the Placido target needs at least two ring edges")
+    if not all(math.isfinite(v) for v in edges_r + edges_z):
+        raise UserError("device file: a ring edge has a non-finite coordinate")
     if any(pols[i] == pols[i + 1] for i in range(len(pols) - 1)):
         raise UserError("device file: ring edge polarities must alternate")
 
@@ -398,7 +419,11 @@ def load_device(name_or_path: str | Path | Device | None = None) -> Device:
     if p.suffix == ".toml" or p.exists():
         if not p.is_file():
             raise UserError(f"device file not found: {p}")
-        return _parse_text(p.read_text(encoding="utf-8"), origin)
+        try:
+            text = p.read_text(encoding="utf-8")
+        except UnicodeDecodeError:
+            raise UserError(f"device file {p} is not UTF-8 text") from None
+        return _parse_text(text, origin)
     return _load_bundled(str(name_or_path))
 
 

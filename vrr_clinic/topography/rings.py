@@ -142,15 +142,12 @@ def load_image(path) -> np.ndarray:
     """Read an image file (PNG/JPEG/TIFF, 8 or 16 bit, grey or colour) -> ndarray."""
     import cv2
 
-    from ..errors import require_file
+    from ..safeinput import imread
 
-    p = require_file(path, "image")
     # ANYDEPTH|ANYCOLOR keeps 16-bit data and still applies the EXIF orientation of photos
-    # (IMREAD_UNCHANGED would ignore it and give phone photos sideways)
-    img = cv2.imread(str(p), cv2.IMREAD_ANYDEPTH | cv2.IMREAD_ANYCOLOR)
-    if img is None:
-        raise UserError(f"cannot read image (corrupt or unsupported format): {p}")
-    return img
+    # (IMREAD_UNCHANGED would ignore it and give phone photos sideways); imread checks the
+    # header's size against the pixel cap and turns decoder failures into UserError
+    return imread(path, cv2.IMREAD_ANYDEPTH | cv2.IMREAD_ANYCOLOR, "image")
 
 
 def to_gray(img: np.ndarray) -> np.ndarray:

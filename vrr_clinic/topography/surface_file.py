@@ -137,7 +137,9 @@ def _zernike_direct(j: int, xn: np.ndarray, yn: np.ndarray) -> np.ndarray:
 def _number(tbl: dict, key: str, what: str) -> float:
     v = tbl[key]
     if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-        raise UserError(f"surface file: {what}.{key} must be a finite number, got {v!r}")
+        r = repr(v)
+        raise UserError(f"surface file: {what}.{key} must be a finite number, got "
+                        f"{r if len(r) <= 60 else r[:57] + '...'}")
     return float(v)
 
 
@@ -178,17 +180,28 @@ def parse_surface_toml(text: str, origin: str = "<string>") -> SurfaceSpec:
     for q in (qx, qy):
         if not -5.0 <= q <= 5.0:
             raise UserError(f"surface file: conic constant {q} is outside -5..5")
+    for key in ("bump", "zernike"):
+        v = s.get(key, [])
+        if not isinstance(v, list) or not all(isinstance(t, dict) for t in v):
+            raise UserError(f"surface file {origin}: surface.{key} must be an array of tables "
+                            f"([[surface.{key}]])")
+    if not -360.0 <= axis <= 360.0:
+        raise UserError(f"surface file: axis_deg = {axis:g} is outside -360..360")
     bumps = []
     for b in s.get("bump", []):
         try:
             h = _number(b, "height_um", "surface.bump")
             c = b["center_mm"]
-            cx, cy = float(c[0]), float(c[1])
+            if not isinstance(c, list) or len(c) != 2:
+                raise TypeError
+            cx, cy = (_number({"center_mm": v}, "center_mm", "surface.bump") for v in c)
             sg = _number(b, "sigma_mm", "surface.bump")
         except (KeyError, TypeError, IndexError, ValueError):
             raise UserError("surface file: each [[surface.bump]] needs height_um, center_mm = [x, y], sigma_mm") from None
-        if sg <= 0:
-            raise UserError("surface file: bump sigma_mm must be > 0")
+        if not 0.01 <= sg <= 20.0:
+            raise UserError(f"surface file: bump sigma_mm = {sg:g} is outside 0.01..20 mm")
+        if max(abs(cx), abs(cy)) > 20.0:
+            raise UserError("surface file: bump center_mm is more than 20 mm off the apex")
         if abs(h) > 500:
             raise UserError(f"surface file: bump height {h} um is implausible (> 500 um)")
         bumps.append(Bump(h, (cx, cy), sg))
@@ -202,8 +215,14 @@ def parse_surface_toml(text: str, origin: str = "<string>") -> SurfaceSpec:
             raise UserError("surface file: each [[surface.zernike]] needs j, coefficient_um, radius_mm") from None
         if isinstance(j, bool) or not isinstance(j, int) or j < 0:
             raise UserError(f"surface file: Zernike j must be a non-negative integer, got {j!r}")
-        if rad <= 0:
-            raise UserError("surface file: Zernike radius_mm must be > 0")
+        if j > 65:  # radial order 10 (clinical maximum); higher orders lose precision
+            raise UserError(f"surface file: Zernike j = {j} is above the supported 65 "
+                            "(radial order 10)")
+        if not 0.1 <= rad <= 20.0:
+            raise UserError(f"surface file: Zernike radius_mm = {rad:g} is outside 0.1..20 mm")
+        if abs(cf) > 1000.0:
+            raise UserError(f"surface file: Zernike coefficient {cf:g} um is implausible "
+                            "(> 1000 um)")
         zern.append(ZernikeTerm(int(j), cf, rad))
     if zern and len({t.radius_mm for t in zern}) > 1:
         raise UserError("surface file: all Zernike terms must share one radius_mm")

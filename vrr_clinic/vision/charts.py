@@ -55,11 +55,17 @@ def snellen_to_mar(text: str) -> float:
     try:
         a, b = (float(v) for v in str(text).split("/"))
     except ValueError:
-        raise UserError(f"bad Snellen fraction {text!r}; expected like 20/40") from None
-    if a <= 0 or b <= 0:
-        raise UserError(f"bad Snellen fraction {text!r}")
+        raise UserError(f"bad Snellen fraction {str(text)[:30]!r}; expected like 20/40") \
+            from None
+    if not (math.isfinite(a) and math.isfinite(b) and a > 0 and b > 0):
+        raise UserError(f"bad Snellen fraction {str(text)[:30]!r}")
     return b / a
 
+
+#: limits of a chart definition (lines, letters per line) and of a rendered chart (pixels)
+MAX_CHART_LINES = 100
+MAX_LINE_LETTERS = 100
+MAX_CHART_PIXELS = 32_000_000
 
 SNELLEN_DENOMINATORS = (10, 12.5, 16, 20, 25, 32, 40, 50, 63, 80, 100, 125, 160, 200, 250,
                         320, 400)
@@ -115,8 +121,10 @@ class ChartSpec:
                        line_gap=d.get("line_gap", 1.0), margin=float(d.get("margin", 0.5)),
                        luminance_cd_m2=float(d.get("luminance_cd_m2", 160.0)),
                        contrast=float(d.get("contrast", 0.95)))
-        except (KeyError, TypeError, ValueError) as exc:
-            raise UserError(f"bad chart definition: {exc}") from None
+        except (KeyError, TypeError, ValueError, OverflowError) as exc:
+            raise UserError(f"bad chart definition: {' '.join(str(exc).split())[:120]}") \
+                from None
+        spec._validate()
         for ln in spec.lines:
             bad = set(ln.letters) - set(sloan.LETTERS)
             if bad:
@@ -125,6 +133,29 @@ class ChartSpec:
         if not spec.lines:
             raise UserError("a chart needs at least one line")
         return spec
+
+    def _validate(self) -> None:
+        """Plausibility of every number (one-line UserError naming the field)."""
+        def rng(v, lo, hi, what):
+            if not (math.isfinite(v) and lo <= v <= hi):
+                raise UserError(f"bad chart definition: {what} = {v:g} is outside {lo:g}..{hi:g}")
+
+        rng(self.design_distance_m, 0.01, 1000.0, "design_distance_m")
+        rng(self.letter_gap, 0.0, 10.0, "letter_gap")
+        rng(self.margin, 0.0, 10.0, "margin")
+        rng(self.luminance_cd_m2, 1e-6, 1e9, "luminance_cd_m2")
+        rng(self.contrast, 0.0, 1.0, "contrast")
+        if self.line_gap != "next":
+            if isinstance(self.line_gap, bool) or not isinstance(self.line_gap, (int, float)):
+                raise UserError("bad chart definition: line_gap must be a number or \"next\"")
+            rng(float(self.line_gap), 0.0, 10.0, "line_gap")
+        if len(self.lines) > MAX_CHART_LINES:
+            raise UserError(f"bad chart definition: more than {MAX_CHART_LINES} lines")
+        for i, ln in enumerate(self.lines, start=1):
+            rng(ln.mar_design_arcmin, 0.1, 1000.0, f"line {i} MAR (arcmin)")
+            if not 1 <= len(ln.letters) <= MAX_LINE_LETTERS:
+                raise UserError(f"bad chart definition: line {i} needs 1..{MAX_LINE_LETTERS} "
+                                "letters")
 
     @classmethod
     def load(cls, name_or_path: str) -> ChartSpec:
@@ -203,7 +234,7 @@ def render_chart(spec: ChartSpec, *, distance_m: float | None = None,
             gap = float(spec.line_gap) * s
         y += s + gap
     H = int(math.ceil(y - (gap if lines else 0) + margin))
-    if H * W > 80_000_000:
+    if H * W > MAX_CHART_PIXELS:
         raise UserError(f"chart would be {W} x {H} pixels; use a larger --arcmin-per-px")
     rings = []
     for p in placed:

@@ -100,16 +100,11 @@ def read_exr(path: str | Path, arcmin_per_px: float | None = None) -> HDRImage:
     ``arcmin_per_px`` overrides (or supplies, for foreign files) the angular pitch.
     Corrupt or unreadable files raise a one-line :class:`UserError`.
     """
-    import OpenEXR
+    from ..safeinput import open_exr
 
     p = require_file(path, "EXR image")
-    try:
-        with OpenEXR.File(str(p), separate_channels=True) as f:
-            header = dict(f.header())
-            chans = {name: np.array(ch.pixels) for name, ch in f.channels().items()}
-    except Exception as exc:  # the binding raises RuntimeError (and others) on bad files
-        msg = " ".join(str(exc).split()) or "corrupt file"
-        raise UserError(f"cannot read EXR {p}: {msg}") from None
+    # header first (size cap), then the pixels; decoder failures become UserError
+    header, chans = open_exr(p, "EXR", separate_channels=True)
     names = set(chans)
     if {"R", "G", "B"} <= names:
         data = np.stack([chans["R"], chans["G"], chans["B"]], axis=-1)
@@ -119,7 +114,10 @@ def read_exr(path: str | Path, arcmin_per_px: float | None = None) -> HDRImage:
         data = next(iter(chans.values()))
     else:
         raise UserError(f"EXR {p} has channels {sorted(names)}; need R,G,B or Y")
-    data = np.ascontiguousarray(data, dtype=np.float32)
+    try:
+        data = np.ascontiguousarray(data, dtype=np.float32)
+    except (TypeError, ValueError):
+        raise UserError(f"EXR {p} has non-numeric or mismatched channels") from None
     if data.ndim != 2 and not (data.ndim == 3 and data.shape[2] == 3):
         raise UserError(f"EXR {p} has unsupported pixel layout {data.shape}")
     if not np.all(np.isfinite(data)):
@@ -134,10 +132,20 @@ def read_exr(path: str | Path, arcmin_per_px: float | None = None) -> HDRImage:
                 f"EXR {p} has no vrr_arcmin_per_px attribute; give its angular pixel size "
                 "(--arcmin-per-px)"
             )
-        pitch = float(v)
-    units = str(header.get("vrr_units", "cd/m2"))
+        try:
+            pitch = float(v)
+        except (TypeError, ValueError):
+            raise UserError(f"EXR {p}: vrr_arcmin_per_px is not a number "
+                            f"({type(v).__name__})") from None
+    if not (math.isfinite(pitch) and 1e-4 <= pitch <= 600.0):
+        raise UserError(f"EXR {p}: pixel pitch {pitch:g} arcmin is outside 1e-4..600 arcmin")
+    units = header.get("vrr_units", "cd/m2")
+    units = units if isinstance(units, str) else "cd/m2"
+    # metadata: plain values only (foreign or damaged files carry opaque attributes)
     meta = {
         k[4:]: v for k, v in header.items()
-        if k.startswith("vrr_") and k not in ("vrr_arcmin_per_px", "vrr_units")
+        if isinstance(k, str) and k.startswith("vrr_")
+        and k not in ("vrr_arcmin_per_px", "vrr_units")
+        and isinstance(v, (str, int, float, bool))
     }
     return HDRImage(data, float(pitch), units, meta)

@@ -25,12 +25,47 @@ DEG = math.pi / 180.0
 def _chroma(rgb) -> np.ndarray:
     c = np.asarray(rgb, dtype=np.float64)
     if c.shape != (3,) or np.any(c < 0) or c @ LUMA_709 <= 0:
-        raise UserError(f"bad rgb {rgb!r} in scene definition")
+        raise UserError(f"bad rgb {str(rgb)[:40]} in scene definition (need 3 values >= 0)")
     return c / (c @ LUMA_709)
+
+
+#: limits of a scene definition: counts that drive loops, and the magnitude of any number
+MAX_SCENE_LANES = 10
+MAX_SCENE_LAMPS = 1000
+MAX_SCENE_CARS = 100
+MAX_SCENE_VALUE = 1e10  # cd/m2 (the solar disc is 1.6e9) or m
+
+
+def _check_numbers(node, where: str = "scene") -> None:
+    """Every number in the definition is finite and of plausible magnitude."""
+    if isinstance(node, dict):
+        for k, v in node.items():
+            _check_numbers(v, f"{where}.{k}")
+    elif isinstance(node, list):
+        for i, v in enumerate(node):
+            _check_numbers(v, f"{where}[{i}]")
+    elif isinstance(node, (int, float)) and not isinstance(node, bool):
+        if not (math.isfinite(node) and abs(node) <= MAX_SCENE_VALUE):
+            raise UserError(f"bad scene definition: {where[:80]} = {node:g} is not a finite "
+                            f"number of plausible size (|x| <= {MAX_SCENE_VALUE:g})")
+
+
+_DEF_ERRORS = (KeyError, TypeError, ValueError, IndexError, ZeroDivisionError, OverflowError,
+               AttributeError)
+
+
+def _def_error(exc: BaseException) -> UserError:
+    msg = " ".join(str(exc).split())[:120] or type(exc).__name__
+    return UserError(f"bad scene definition: {type(exc).__name__}: {msg}")
 
 
 class _Scene:
     def __init__(self, d: dict) -> None:
+        _check_numbers(d)
+        try:
+            self._limits(d)
+        except _DEF_ERRORS as exc:
+            raise _def_error(exc) from None
         try:
             self.eye = float(d.get("eye_height_m", 1.2))
             self.adapt = float(d.get("adaptation_cd_m2", 1.0))
@@ -47,6 +82,21 @@ class _Scene:
         self.lw = float(r["lane_width_m"])
         self.x_left = -self.lw / 2 - int(r.get("lanes_left", 1)) * self.lw
         self.x_right = self.lw / 2 + int(r.get("lanes_right", 0)) * self.lw
+
+    @staticmethod
+    def _limits(d: dict) -> None:
+        road = d.get("road", {})
+        for key in ("lanes_left", "lanes_right"):
+            n = road.get(key, 0)
+            if not 0 <= int(n) <= MAX_SCENE_LANES:
+                raise UserError(f"bad scene definition: road.{key} = {n} is outside "
+                                f"0..{MAX_SCENE_LANES}")
+        lamps = d.get("street_lamps")
+        if lamps and not 0 <= int(lamps.get("count", 0)) <= MAX_SCENE_LAMPS:
+            raise UserError(f"bad scene definition: street_lamps.count is outside "
+                            f"0..{MAX_SCENE_LAMPS}")
+        if len(d.get("car", [])) > MAX_SCENE_CARS:
+            raise UserError(f"bad scene definition: more than {MAX_SCENE_CARS} cars")
 
     # luminance of the road surface at ground point (x, z)
     def road_luminance(self, x: np.ndarray, z: np.ndarray) -> np.ndarray:
@@ -172,7 +222,16 @@ def night_driving(width_px: int = 2048, height_px: int = 1024, fov_deg: float = 
         raise UserError(f"scene size must be 16…16384 pixels, got {width_px} x {height_px}")
     if not (1.0 <= fov_deg <= 170.0):
         raise UserError(f"field of view must be 1…170 degrees, got {fov_deg}")
-    sc = _Scene(load_toml(definition))
+    d = load_toml(definition)
+    try:
+        sc = _Scene(d)
+        return _render_night(sc, width_px, height_px, fov_deg, supersample, rgb)
+    except _DEF_ERRORS as exc:  # a missing or malformed field of the definition
+        raise _def_error(exc) from None
+
+
+def _render_night(sc: _Scene, width_px: int, height_px: int, fov_deg: float,
+                  supersample: int, rgb: bool) -> HDRImage:
     p_deg = fov_deg / width_px
     p = p_deg * DEG
     ss = max(1, int(supersample))
@@ -218,6 +277,8 @@ def night_driving(width_px: int = 2048, height_px: int = 1024, fov_deg: float = 
         if inside_frame:
             painted_in += lum * luma * float(cov.sum()) * p * p
             exact_in += lum * luma * math.pi * a_az * a_el
+    if not np.isfinite(img).all() or (img < 0).any():
+        raise UserError("bad scene definition: it renders to negative or non-finite luminance")
     meta = {"kind": "scene:night-driving", "fov_deg": fov_deg,
             "adaptation_cd_m2": sc.adapt, "lamp_illuminance_lx": flux,
             "lamps_inside_painted_lx": painted_in, "lamps_inside_exact_lx": exact_in}
