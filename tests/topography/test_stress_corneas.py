@@ -231,11 +231,6 @@ def _fit_or_refuse(**kw):
         return None
 
 
-#: GCVSystem (the exact-GCV solver used when a level has <= 300 coefficients) has no
-#: posterior_var: a small fit whose last level converges on its first iteration crashes in
-#: the error estimate (reconstruct._elevation_sd_um)
-_CRASH = pytest.mark.xfail(strict=True, raises=AttributeError, reason=(
-    "bug: 'GCVSystem' object has no attribute 'posterior_var' (small spline grids)"))
 _ONE_EDGE = pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
     "finding: one ring edge (all points at rho = 0.2 mm) leaves the radial profile "
     "unconstrained; the fit is accepted (0.8 um RMS error inside its own zone, Sim-K 8.5 D "
@@ -243,14 +238,14 @@ _ONE_EDGE = pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
 
 
 def _ring_case(n):
-    return pytest.param(n, marks=_ONE_EDGE if n == 1 else _CRASH if 3 <= n <= 6 else ())
+    return pytest.param(n, marks=_ONE_EDGE if n == 1 else ())
 
 
 @pytest.mark.parametrize("n_rings", [_ring_case(n) for n in pick([1, 2, 4],
                                                                  [1, 2, 3, 4, 5, 6, 8])])
 def test_few_central_rings_are_finite_and_accurate_where_measured(n_rings):
-    """Only the innermost 1–8 ring edges (128 meridians in both forms: whether the crash
-    marked below happens depends on the data): a finite fit (or a clear refusal) that is
+    """Only the innermost 1–8 ring edges (128 meridians in both forms; 3–6 rings once
+    crashed in the exact-GCV error estimate, GCVSystem.posterior_var): a finite fit (or a clear refusal) that is
     exact to 0.1 µm RMS inside its (small) measured zone."""
     rec = _fit_or_refuse(rings=np.arange(n_rings), meridians=128)
     if rec is None:

@@ -328,6 +328,12 @@ class GCVSystem:
         score, rss, edf = self.gcv(lam)
         return lam, rss, edf
 
+    def posterior_var(self, lam: float, B: np.ndarray, sigma2: float) -> np.ndarray:
+        """diag(B (G + lam P)^{-1} B') sigma^2 for rows of B (M, m): with V'(G + Ps)V = I
+        and V'GV = diag(mu), (G + lam P)^{-1} = V diag(1/d) V'."""
+        BV = np.asarray(B) @ self.V
+        return sigma2 * np.sum(BV * BV / self._d(lam), axis=1)
+
 
 def normal_equations(A: sp.spmatrix, b: np.ndarray, w: np.ndarray):
     Aw = A.multiply(w[:, None]).tocsr() if sp.issparse(A) else A * w[:, None]
