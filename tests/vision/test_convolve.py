@@ -128,3 +128,54 @@ def test_bad_inputs(rng):
         convolve(np.ones((10, 10)), np.ones((3, 3)), boundary="wrap")
     with pytest.raises(UserError):
         convolve(np.ones((10, 10, 3)), np.ones((2, 3, 3)) / 9)
+
+
+def test_float32_bright_sums_stay_within_their_bound(rng):
+    """The float32 direct sums of the bright pass (all terms positive) agree with float64
+    sums to (n + 2)·2⁻²⁴ relative in every pixel, and both match the float64 reference."""
+    img = rng.uniform(0.01, 1, (80, 120, 3)).astype(np.float32)
+    ys, xs = rng.integers(0, 80, 40), rng.integers(0, 120, 40)
+    img[ys, xs] = rng.uniform(1e4, 1e7, (40, 3)).astype(np.float32)
+    k = _rand_kernel(rng, 31, 31)
+    a = convolve(img, k, bright_dtype="float32")
+    b = convolve(img, k, bright_dtype="float64")
+    n = a.info["bright_pixels"]
+    assert a.info["bright_dtype"] == "float32" and b.info["bright_dtype"] == "float64"
+    assert np.max(np.abs(a.image / b.image - 1.0)) < (n + 2) * 2.0**-24 + 2e-6
+    ref = reference_convolve(img, k)
+    assert np.max(np.abs(a.image - ref) / ref) < 1e-4
+    assert abs(a.info["energy_out"] / img.sum(dtype=np.float64) - 1) < 1e-6
+
+
+def test_repeated_calls_of_other_shapes_and_layouts_reuse_scratch_safely(rng):
+    """Scratch arrays are kept between calls: alternate sizes, layouts and dtypes and check
+    each result against the float64 reference computed independently."""
+    cases = [(rng.uniform(0, 5, (40, 70, 3)).astype(np.float32), _rand_kernel(rng, 11, 11)),
+             (rng.uniform(0, 5, (33, 50)), _rand_kernel(rng, 9, 15)),
+             (rng.uniform(0, 5, (40, 70, 3)).astype(np.float32)[:, ::-1], _rand_kernel(rng, 7, 7))]
+    for _ in range(2):
+        for img, k in cases:
+            r = convolve(img, k, hdr_split=False)
+            ref = reference_convolve(img, k)
+            assert r.image.shape == img.shape
+            assert np.max(np.abs(r.image - ref) / ref) < 1e-4
+    one = convolve(cases[0][0], cases[0][1], workers=1).image
+    two = convolve(cases[0][0], cases[0][1], workers=2).image
+    np.testing.assert_allclose(one, two, rtol=1e-6)
+
+
+def test_workers_auto_and_bad_values(rng, monkeypatch):
+    import vrr_clinic.vision.convolve as cvm
+
+    img = rng.uniform(0, 1, (20, 30)).astype(np.float32)
+    k = _rand_kernel(rng, 5, 5)
+    monkeypatch.setattr(cvm, "_cpus", lambda: 2)
+    monkeypatch.setattr(cvm.os, "getloadavg", lambda: (0.5, 0.5, 0.5))
+    assert cvm.auto_workers() == 2
+    monkeypatch.setattr(cvm.os, "getloadavg", lambda: (3.2, 3.0, 3.0))
+    assert cvm.auto_workers() == 1  # other processes already keep both cores busy
+    # small jobs run on one thread whatever was asked
+    assert convolve(img, k, workers=2).info["workers"] == 1
+    for bad in (0, -1, "many"):
+        with pytest.raises(UserError):
+            convolve(img, k, workers=bad)

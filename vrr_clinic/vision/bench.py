@@ -11,6 +11,7 @@ the float64 peer's own round-off is measurable. Error = max over pixels of |out 
 from __future__ import annotations
 
 import math
+import os
 import statistics
 import time
 
@@ -55,8 +56,17 @@ def reference_longdouble(data: np.ndarray, kernel: np.ndarray) -> np.ndarray:
     return np.moveaxis(out, 0, -1) if data.ndim == 3 else out[0]
 
 
-def fftconvolve_per_channel(data: np.ndarray, kernel: np.ndarray, dtype) -> np.ndarray:
-    """The peer: scipy.signal.fftconvolve per channel (mode 'full'), folded like ours."""
+def fftconvolve_per_channel(data: np.ndarray, kernel: np.ndarray, dtype,
+                            workers: int | None = None) -> np.ndarray:
+    """The peer: scipy.signal.fftconvolve per channel (mode 'full'), folded like ours.
+
+    ``scipy.signal.fftconvolve`` has no ``workers`` argument: by default its transforms run
+    on one thread. ``workers=n`` runs it inside ``scipy.fft.set_workers(n)``, which its
+    internal ``scipy.fft`` calls honour (the most favourable configuration for the peer).
+    """
+    import contextlib
+
+    import scipy.fft as sfft
     from scipy.signal import fftconvolve
 
     kh, kw = kernel.shape
@@ -64,10 +74,37 @@ def fftconvolve_per_channel(data: np.ndarray, kernel: np.ndarray, dtype) -> np.n
     kh, kw = kk.shape
     H, W = data.shape[:2]
     outs = []
-    for c in range(data.shape[2]):
-        lin = fftconvolve(np.asarray(data[..., c], dtype=dtype), kk, mode="full")
-        outs.append(fold(lin, kh // 2, kw // 2, H, W, "reflect"))
+    ctx = sfft.set_workers(workers) if workers else contextlib.nullcontext()
+    with ctx:
+        for c in range(data.shape[2]):
+            lin = fftconvolve(np.asarray(data[..., c], dtype=dtype), kk, mode="full")
+            outs.append(fold(lin, kh // 2, kw // 2, H, W, "reflect"))
     return np.clip(np.stack(outs, axis=-1), 0, None)
+
+
+def fftconvolve_stacked(data: np.ndarray, kernel: np.ndarray) -> np.ndarray:
+    """A stronger peer (not the target's): ONE float64 fftconvolve over axes (0, 1) of the
+    (H, W, 3) stack, so the kernel is transformed once; same fold."""
+    from scipy.signal import fftconvolve
+
+    kh, kw = kernel.shape
+    kk = np.pad(kernel, ((0, kh % 2 == 0), (0, kw % 2 == 0)))
+    kh, kw = kk.shape
+    H, W = data.shape[:2]
+    lin = fftconvolve(np.asarray(data, dtype=np.float64), kk[:, :, None], mode="full",
+                      axes=(0, 1))
+    out = fold(np.moveaxis(lin, -1, 0), kh // 2, kw // 2, H, W, "reflect")
+    return np.clip(np.moveaxis(out, 0, -1), 0, None)
+
+
+PEER_CONFIG = {
+    "function": "scipy.signal.fftconvolve", "mode": "full", "dtype": "float64",
+    "per_channel": True, "kernel_spectrum": "recomputed per channel (no cache in the API)",
+    "threads": "1 (fftconvolve has no workers argument); also timed under "
+               "scipy.fft.set_workers(2)",
+    "boundary": "same reflecting fold as ours, included in the peer's time",
+    "output": "float64 (H, W, 3), clipped at 0",
+}
 
 
 def _err(out: np.ndarray, ref: np.ndarray, e_in: float) -> tuple[float, float]:
@@ -100,22 +137,28 @@ def run_convolve_benchmark(width: int = 2048, height: int = 1024, psf_size: int 
 
     rows = []
     cases = [
-        ("vrr: split, float32 FFT + float64 direct, workers=2, cached PSF",
+        ("vrr default: split, float32 FFT + direct bright pass (float32 sums), workers=auto",
          lambda: convolve(data, k).image),
-        ("vrr: split, bright pass by float64 FFT",
+        ("vrr: workers=2", lambda: convolve(data, k, workers=2).image),
+        ("vrr: bright direct sums in float64",
+         lambda: convolve(data, k, bright_dtype="float64").image),
+        ("vrr: bright pass by float64 FFT",
          lambda: convolve(data, k, bright_method="fft").image),
-        ("vrr: split, workers=1", lambda: convolve(data, k, workers=1).image),
-        ("vrr: split, PSF spectrum not cached",
+        ("vrr: workers=1", lambda: convolve(data, k, workers=1).image),
+        ("vrr: PSF spectrum not cached",
          lambda: convolve(data, k, cache=SpectrumCache(max_entries=0)).image),
         ("vrr: no split, float32 FFT", lambda: convolve(data, k, hdr_split=False).image),
         ("vrr: no split, float64 FFT",
          lambda: convolve(data, k, hdr_split=False, dim_dtype=np.float64).image),
         ("scipy.signal.fftconvolve per channel, float64",
          lambda: fftconvolve_per_channel(data, k, np.float64)),
+        ("scipy.signal.fftconvolve per channel, float64, scipy.fft.set_workers(2)",
+         lambda: fftconvolve_per_channel(data, k, np.float64, workers=2)),
         ("scipy.signal.fftconvolve per channel, float32",
          lambda: fftconvolve_per_channel(data, k, np.float32)),
+        ("scipy.signal.fftconvolve, all 3 channels in one call (axes=(0, 1)), float64",
+         lambda: fftconvolve_stacked(data, k)),
     ]
-    # interleave ours and the peer so that machine load hits both alike
     for name, fn in cases:
         say(name)
         med, best, out = timed(fn)
@@ -123,31 +166,58 @@ def run_convolve_benchmark(width: int = 2048, height: int = 1024, psf_size: int 
         rows.append({"method": name, "median_s": med, "min_s": best, "max_rel_error": err,
                      "energy_rel_error": eerr})
     ours = rows[0]
-    peer64 = next(r for r in rows if "float64" in r["method"] and "scipy" in r["method"])
+    peer64 = next(r for r in rows if r["method"] == "scipy.signal.fftconvolve per channel, "
+                  "float64")
+    peer64w = next(r for r in rows if "set_workers" in r["method"])
     peer32 = next(r for r in rows if "float32" in r["method"] and "scipy" in r["method"])
-    # side by side: alternate ours and the float64 peer, ratio per pair (load hits both)
+    # side by side: ours, the float64 peer (1 thread) and the float64 peer with 2 workers
+    # in alternating rounds (the order rotates each round), ratios per round
     say("paired runs…")
-    ratios, t_ours, t_peer = [], [], []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        convolve(data, k)
-        a = time.perf_counter() - t0
-        t0 = time.perf_counter()
+    load0 = os.getloadavg()[0] if hasattr(os, "getloadavg") else None
+    used: list[int] = []
+    contenders = [lambda: used.append(convolve(data, k).info["workers"]),
+                  lambda: fftconvolve_per_channel(data, k, np.float64),
+                  lambda: fftconvolve_per_channel(data, k, np.float64, workers=2)]
+    times: list[list[float]] = [[], [], []]
+    for rnd in range(max(repeats, len(contenders))):
+        for j in range(len(contenders)):
+            i = (j + rnd) % len(contenders)
+            t0 = time.perf_counter()
+            contenders[i]()
+            times[i].append(time.perf_counter() - t0)
+    r1 = [b / a for a, b in zip(times[0], times[1], strict=True)]
+    r2 = [b / a for a, b in zip(times[0], times[2], strict=True)]
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else None
+    # the work itself, insensitive to other processes: CPU time of the calling thread with
+    # everything on that thread (ours with workers=1; the peer is single-threaded anyway)
+    say("single-thread CPU time…")
+    cpu_ours, cpu_peer = [], []
+    for _ in range(max(3, repeats // 2)):
+        t0 = time.thread_time()
+        convolve(data, k, workers=1)
+        cpu_ours.append(time.thread_time() - t0)
+        t0 = time.thread_time()
         fftconvolve_per_channel(data, k, np.float64)
-        b = time.perf_counter() - t0
-        t_ours.append(a)
-        t_peer.append(b)
-        ratios.append(b / a)
+        cpu_peer.append(time.thread_time() - t0)
     return {
         "image": [height, width, 3], "psf": [psf_size, psf_size],
         "arcmin_per_px": img.arcmin_per_px,
         "dynamic_range_decades": math.log10(float(data.max()) / float(data.min())),
         "repeats": repeats, "reference_seconds": t_ref, "rows": rows,
         "speedup_vs_fftconvolve_float64": peer64["median_s"] / ours["median_s"],
-        "paired": {"ours_median_s": statistics.median(t_ours),
-                   "fftconvolve64_median_s": statistics.median(t_peer),
-                   "speedup_median": statistics.median(ratios),
-                   "speedup_min": min(ratios), "speedup_max": max(ratios)},
+        "speedup_vs_fftconvolve_float64_2workers": peer64w["median_s"] / ours["median_s"],
+        "peer": PEER_CONFIG,
+        "paired": {"rounds": len(r1), "load_average_1min": [load0, load],
+                   "ours_workers_used": sorted(set(used)),
+                   "ours_median_s": statistics.median(times[0]),
+                   "fftconvolve64_median_s": statistics.median(times[1]),
+                   "fftconvolve64_2workers_median_s": statistics.median(times[2]),
+                   "speedup_median": statistics.median(r1),
+                   "speedup_min": min(r1), "speedup_max": max(r1),
+                   "speedup_vs_2workers_median": statistics.median(r2),
+                   "speedup_vs_2workers_min": min(r2), "speedup_vs_2workers_max": max(r2)},
+        "cpu_single_thread": {"ours_min_s": min(cpu_ours), "fftconvolve64_min_s": min(cpu_peer),
+                              "ratio": min(cpu_peer) / min(cpu_ours)},
         "speedup_vs_fftconvolve_float32": peer32["median_s"] / ours["median_s"],
         "ours_max_rel_error": ours["max_rel_error"],
     }

@@ -4,16 +4,26 @@ Pipeline of :func:`convolve` (image ``(H, W)`` or ``(H, W, C)``, kernel ``(K, K)
 all channels or ``(C, K, K)`` one per channel, each summing to 1 and centred on its middle
 pixel ``(K_h // 2, K_w // 2)``):
 
-1. **Split** (``hdr_split=True``): threshold ``T = bright_k · P99`` (99th percentile of the
-   pixel values). ``dim = min(x, T)``, ``bright = x − dim`` (non-zero only on the few pixels of
-   headlamps, street lamps, the sun …).
-2. **Dim pass**: zero-padded linear convolution by float32 real FFTs (``scipy.fft.rfft2``,
-   ``workers``, padded size ``next_fast_len(H + K_h − 1) × next_fast_len(W + K_w − 1)``), with
-   the kernel spectrum cached per padded shape (:class:`SpectrumCache`). float32 round-off
-   scales with the RMS of the input, which the split keeps small.
-3. **Bright pass** (skipped when there are no bright pixels): float64, by direct summation of
-   shifted kernels over the bright pixels (numba, parallel over output rows) when that is
-   cheaper, else by float64 FFTs.
+1. **Split** (``hdr_split=True``): threshold ``T = bright_k · P99`` (99th percentile of a
+   strided sample of the pixel values, rounded to float32). ``dim = min(x, T)``,
+   ``bright = x − dim`` (non-zero only on the few pixels of headlamps, street lamps, the sun
+   …). One fused pass (numba) reads the image once: input checks, energy in, the split and
+   the zero-padded dim image, all channels-last ``(H, W, C)`` like the image (no transposes).
+2. **Dim pass**: zero-padded linear convolution by float32 FFTs, padded size
+   ``next_fast_len(H + K_h − 1) × next_fast_len(W + K_w − 1)``: a real FFT along the rows
+   of the H image rows only, then a complex FFT along the columns (zero rows padded there),
+   the product with the kernel spectrum (cached per padded shape, :class:`SpectrumCache`;
+   computed once per kernel and shared by all channels), the inverse column FFT, the **row
+   fold** (boundary rule, step 5) in this half-transformed domain, and the inverse real FFT
+   of the H folded rows only. ``workers`` threads for the FFTs and the numba passes; the
+   large scratch arrays are kept per thread between calls of the same size
+   (:func:`release_workspace`). float32 round-off scales with the RMS of the input, which
+   the split keeps small.
+3. **Bright pass** (skipped when there are no bright pixels): direct summation of shifted
+   kernels over the bright pixels (numba, parallel over output rows) when that is cheaper,
+   else float64 FFTs. All terms are positive, so float32 sums (``bright_dtype="auto"`` with
+   a float32 dim pass and ≤ 1024 bright pixels) are within (n + 2)·2⁻²⁴ ≤ 6.1·10⁻⁵ of exact
+   in every pixel; ``bright_dtype="float64"`` sums in float64.
 4. **Far pass** (optional, the wide-angle glare tail): the smooth far part of the kernel applied
    on a grid decimated by ``decimate`` (linear splatting onto coarse nodes, float64 FFT,
    Keys-cubic interpolation back), rescaled so its energy is exact. See :mod:`.glare`. With
@@ -24,8 +34,10 @@ pixel ``(K_h // 2, K_w // 2)``):
    frame). Total energy is then conserved exactly; for a kernel symmetric about both axes
    (e.g. any radial PSF) this equals
    convolving a mirror-extended scene. ``"zero"`` discards light leaving the frame (energy out
-   < energy in, reported).
-6. Output clipped at 0 (FFT round-off only) and returned as float32 ``(H, W[, C])``.
+   < energy in, reported). Rows are folded before the last inverse FFT (step 2), columns in
+   the final pass (step 6).
+6. **Final pass** (numba, one read): column fold, plus the far pass or veil, clipped at 0
+   (FFT round-off only), float32 ``(H, W[, C])``, energy out summed on the way.
 
 :func:`resample_psf` brings a PSF at any angular pitch to the image's pitch by exact
 pixel-area overlap (box) rebinning, which preserves the PSF's sum exactly.
@@ -35,6 +47,8 @@ from __future__ import annotations
 
 import hashlib
 import math
+import os
+import threading
 import time
 from collections import OrderedDict
 from collections.abc import Callable
@@ -262,16 +276,15 @@ def padded_shape(H: int, W: int, kh: int, kw: int) -> tuple[int, int]:
 
 @nb.njit(cache=True, fastmath=True, inline="always")
 def _direct_row(r, ys, xs, vals, psf, out):  # pragma: no cover - numba
-    """Add every source's kernel row to output row ``r`` (all channels)."""
+    """Add every source's kernel row to output row ``r`` (all channels); ``ys`` ascending."""
     C = out.shape[0]
-    n = ys.shape[0]
     Kh = psf.shape[1]
     Kw = psf.shape[2]
     shared = psf.shape[0] == 1
-    for s in range(n):
+    lo = np.searchsorted(ys, r - Kh + 1)
+    hi = np.searchsorted(ys, r, side="right")
+    for s in range(lo, hi):
         ky = r - ys[s]
-        if ky < 0 or ky >= Kh:
-            continue
         x0 = xs[s]
         for c in range(C):
             v = vals[s, c]
@@ -287,7 +300,8 @@ def _direct_row(r, ys, xs, vals, psf, out):  # pragma: no cover - numba
 def _direct_sources(ys, xs, vals, psf, out):  # pragma: no cover - numba
     """out[c, y+ky, x+kx] += vals[s, c] * psf[c or 0, ky, kx] (linear conv coordinates).
 
-    Parallel over output rows (no write races); each source adds a kernel row per row.
+    ``ys`` must be ascending (np.nonzero order). Parallel over output rows (no write races);
+    each output row visits only the sources whose kernel reaches it.
     """
     for r in nb.prange(out.shape[1]):
         _direct_row(r, ys, xs, vals, psf, out)
@@ -418,6 +432,209 @@ def far_pass(x: np.ndarray, far: FarField, boundary: str, workers: int,
     return fine
 
 
+# --------------------------------------------------------------------------- fused passes
+# The convolution runs channels-last, (H, W, C) like the images: no transposes. fastmath
+# without nnan/ninf, so NaN and inf still propagate into the row sums (the input checks).
+_FM = {"reassoc", "contract", "arcp", "nsz"}
+
+
+@nb.njit(parallel=True, cache=True, fastmath=_FM)
+def _prepare(x, thr, buf, rowsum, rowneg, rowbright):  # pragma: no cover - numba
+    """One read of the image ``x`` (H, W, C): ``buf[y, :W] = min(x, thr)`` zero-padded to
+    buf's width, per-row float64 sums (NaN / inf show there), counts of negative pixels and
+    of values above ``thr``."""
+    H, W, C = x.shape
+    Wp = buf.shape[1]
+    t = x.dtype.type(thr)
+    x2 = x.reshape(H, W * C)
+    b2 = buf.reshape(H, Wp * C)
+    for y in nb.prange(H):
+        xr = x2[y]
+        b = b2[y]
+        s = 0.0
+        neg = 0
+        nbr = 0
+        for j in range(W * C):
+            v = xr[j]
+            s += v
+            neg += v < 0
+            nbr += v > t
+            b[j] = min(v, t)
+        for j in range(W * C, Wp * C):
+            b[j] = 0
+        rowsum[y] = s
+        rowneg[y] = neg
+        rowbright[y] = nbr
+
+
+@nb.njit(parallel=True, cache=True, fastmath=_FM)
+def _cmul(z, k):  # pragma: no cover - numba
+    """z[y, i, c] *= k[0 or c, y, i], in place (kernel spectra shared or per channel)."""
+    H, W, C = z.shape
+    shared = k.shape[0] == 1
+    for y in nb.prange(H):
+        zr = z[y]
+        for i in range(W):
+            if shared:
+                kv = k[0, y, i]
+                for c in range(C):
+                    zr[i, c] *= kv
+            else:
+                for c in range(C):
+                    zr[i, c] *= k[c, y, i]
+
+
+@nb.njit(parallel=True, cache=True)
+def _gather_rows(src, ptr, idx, dst):  # pragma: no cover - numba
+    """dst[q] = Σ src[idx[j]] for j in ptr[q] … ptr[q+1]−1 (the row fold), rows flattened."""
+    H, W = dst.shape
+    for q in nb.prange(H):
+        row = dst[q]
+        j0, j1 = ptr[q], ptr[q + 1]
+        if j1 == j0:
+            for i in range(W):
+                row[i] = 0
+            continue
+        s = src[idx[j0]]
+        for i in range(W):
+            row[i] = s[i]
+        for j in range(j0 + 1, j1):
+            s = src[idx[j]]
+            for i in range(W):
+                row[i] += s[i]
+
+
+@nb.njit(cache=True)
+def _add_block_rows(r, block, rowmap, x0):  # pragma: no cover - numba
+    """r[rowmap[l], x0 + j, c] += block[c, l, j] (block rows mapped into the frame; serial:
+    mirrored rows may land on the same frame row, and the block is small)."""
+    C, L, Bw = block.shape
+    for c in range(C):
+        for l in range(L):
+            q = rowmap[l]
+            if q < 0:
+                continue
+            dst = r[q]
+            src = block[c, l]
+            for j in range(Bw):
+                dst[x0 + j, c] += src[j]
+
+
+@nb.njit(parallel=True, cache=True, fastmath=_FM)
+def _finish(r, s0, d0, ln, rv, veilrow, add, has_add, out, rowsum):  # pragma: no cover
+    """Column fold of the row-folded linear result ``r`` (H, ≥ Wl, C) by the segments
+    (s0, d0, ln, rv), plus the veil (``veilrow``, W·C) and the far pass ``add`` (H, W·C),
+    clipped at 0 into the float32 ``out`` (H, W, C), with the per-row float64 energy.
+    Each output pixel sums 1–3 terms (frame + mirrored margins) in r's precision."""
+    H, W, C = out.shape
+    Wr = r.shape[1]
+    r2 = r.reshape(H, Wr * C)
+    o2 = out.reshape(H, W * C)
+    for y in nb.prange(H):
+        src = r2[y]
+        o = np.empty_like(src[:W * C])  # accumulate in r's precision
+        for j in range(W * C):
+            o[j] = veilrow[j]
+        for g in range(s0.shape[0]):  # forward segments: contiguous adds (vectorised)
+            if not rv[g]:
+                n = ln[g] * C
+                a = o[d0[g] * C:d0[g] * C + n]
+                b = src[s0[g] * C:s0[g] * C + n]
+                for j in range(n):
+                    a[j] += b[j]
+        for g in range(s0.shape[0]):  # mirrored segments
+            if rv[g]:
+                sg, dg, n = s0[g], d0[g], ln[g]
+                for i in range(n):
+                    for c in range(C):
+                        o[(dg + i) * C + c] += src[(sg + n - 1 - i) * C + c]
+        if has_add:
+            ar = add[y]
+            for j in range(W * C):
+                o[j] += ar[j]
+        dst = o2[y]
+        e = 0.0
+        for j in range(W * C):
+            f = np.float32(max(o[j], 0.0))
+            dst[j] = f
+            e += f
+        rowsum[y] = e
+
+
+def _axis_map(L: int, lo: int, n: int, boundary: str) -> np.ndarray:
+    """Frame index (or −1 if the light is discarded) of positions lo … lo+L−1 of an axis."""
+    p = lo + np.arange(L, dtype=np.int64)
+    if boundary == "zero":
+        return np.where((p >= 0) & (p < n), p, -1)
+    k = np.floor_divide(p, n)
+    q = p - k * n
+    return np.where(k % 2 == 0, q, n - 1 - q)
+
+
+def _gather_index(rowmap: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """CSR lists (ptr, idx) of the source rows landing on each frame row."""
+    valid = np.nonzero(rowmap >= 0)[0]
+    order = valid[np.argsort(rowmap[valid], kind="stable")]
+    counts = np.bincount(rowmap[valid], minlength=n)
+    ptr = np.zeros(n + 1, dtype=np.int64)
+    np.cumsum(counts, out=ptr[1:])
+    return ptr, order.astype(np.int64)
+
+
+def _column_segments(L: int, lo: int, n: int, boundary: str):
+    seg = _segments(L, lo, n, boundary)
+    s0 = np.array([s.start for s, _, _ in seg], dtype=np.int64)
+    d0 = np.array([d.start for _, d, _ in seg], dtype=np.int64)
+    ln = np.array([s.stop - s.start for s, _, _ in seg], dtype=np.int64)
+    rv = np.array([r for _, _, r in seg], dtype=np.bool_)
+    return s0, d0, ln, rv
+
+
+class _threads:
+    """Use ``n`` numba threads inside the block (``workers`` applies to numba kernels too)."""
+
+    def __init__(self, n: int) -> None:
+        self.n = max(1, min(int(n), nb.config.NUMBA_NUM_THREADS))
+
+    def __enter__(self):
+        self.old = nb.get_num_threads()
+        nb.set_num_threads(self.n)
+
+    def __exit__(self, *exc):
+        nb.set_num_threads(self.old)
+
+
+class _Workspace(threading.local):
+    """Per-thread scratch arrays of the dim pass, kept between calls of the same size so
+    that large temporaries are not freshly mapped (and zeroed by the kernel) on every call.
+    At most ``max_bytes`` are kept; :func:`release_workspace` frees them."""
+
+    max_bytes = 256 * 2**20
+
+    def __init__(self) -> None:
+        self.arrays: dict[str, np.ndarray] = {}
+
+    def get(self, name: str, shape: tuple, dtype) -> np.ndarray:
+        a = self.arrays.get(name)
+        if a is not None and a.shape == shape and a.dtype == dtype:
+            return a
+        a = np.empty(shape, dtype=dtype)
+        others = sum(v.nbytes for k, v in self.arrays.items() if k != name)
+        if others + a.nbytes <= self.max_bytes:
+            self.arrays[name] = a
+        else:
+            self.arrays.pop(name, None)
+        return a
+
+
+_WORKSPACE = _Workspace()
+
+
+def release_workspace() -> None:
+    """Free the scratch arrays :func:`convolve` keeps for the calling thread."""
+    _WORKSPACE.arrays.clear()
+
+
 # --------------------------------------------------------------------------- main entry
 
 @dataclass
@@ -435,17 +652,54 @@ def _as_stack(data: np.ndarray) -> tuple[np.ndarray, bool]:
     raise UserError(f"image must be (H, W) or (H, W, C), got {a.shape}")
 
 
+# float32 direct sums of positive terms: relative error <= (n + 2) * 2**-24 per pixel
+_BRIGHT_F32_MAX = 1024
+# below this many padded samples (rows x columns x channels) everything runs on one thread
+_THREADS_MIN_SAMPLES = 1 << 20
+
+
+def _cpus() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
+
+
+def auto_workers() -> int:
+    """Threads for ``workers="auto"``: 2 (at most the CPUs available to this process), or 1
+    when the machine is already oversubscribed — 1-minute load average ≥ CPUs + 1, i.e.
+    other processes keep every core busy, and a second thread would mostly wait for a core
+    at each hand-over (measured on the shared 2-core machine: 2.7× → 3.8× against
+    fftconvolve at the benchmark size, 1.4× → 2.7× at 1024 × 512)."""
+    n = min(2, _cpus())
+    try:
+        if os.getloadavg()[0] >= _cpus() + 1:
+            n = 1
+    except (AttributeError, OSError):
+        pass
+    return n
+
+
 def convolve(data: np.ndarray, kernel: np.ndarray, *, boundary: str = "reflect",
              hdr_split: bool = True, bright_k: float = 10.0, bright_method: str = "auto",
-             far: FarField | None = None, workers: int = 2, dim_dtype=np.float32,
+             far: FarField | None = None, workers: int | str = "auto", dim_dtype=np.float32,
              cache: SpectrumCache | None = None,
-             stimulus_cache: dict | None = None, far_mode: str = "auto") -> ConvolutionResult:
+             stimulus_cache: dict | None = None, far_mode: str = "auto",
+             bright_dtype: str = "auto") -> ConvolutionResult:
     """Convolve an HDR image with a PSF kernel; see the module docstring for the method.
 
+    ``bright_dtype`` (direct bright pass): ``"auto"`` sums in float32 when the dim pass is
+    float32 and there are at most 1024 bright pixels (all terms positive: relative error
+    ≤ (n + 2)·2⁻²⁴ ≤ 6.1·10⁻⁵ per pixel), else float64; or ``"float32"`` / ``"float64"``.
     ``far_mode``: ``"auto"`` skips the wide-tail (far) pass when the image has no bright
     pixels and spreads the tail's energy as a uniform veil instead; ``"always"`` runs it.
     ``stimulus_cache``: a dict owned by the caller for ONE image; the image's spectra are
     stored there per padded shape and reused on the next call (same image, other kernel).
+    ``workers``: threads for the FFTs (``scipy.fft``) and for the numba passes, used when the
+    padded problem has at least 2²⁰ samples (rows × columns × channels); smaller jobs run on
+    one thread, where thread hand-overs would cost more than they save. ``"auto"`` (default):
+    :func:`auto_workers` — 2, or 1 on an oversubscribed machine. ``info["workers"]`` is the
+    number used.
     Returns the float32 image (same layout as ``data``) and an ``info`` dict with
     ``energy_in``, ``energy_out``, ``bright_pixels``, ``bright_threshold``, ``bright_method``,
     ``padded_shape`` and per-pass seconds.
@@ -454,10 +708,42 @@ def convolve(data: np.ndarray, kernel: np.ndarray, *, boundary: str = "reflect",
         raise UserError(f"boundary must be one of {BOUNDARIES}, got {boundary!r}")
     if far_mode not in ("auto", "always"):
         raise UserError(f"far_mode must be 'auto' or 'always', got {far_mode!r}")
+    if bright_method not in ("auto", "direct", "fft"):
+        raise UserError(f"bright_method must be auto, direct or fft, got {bright_method!r}")
+    if bright_dtype not in ("auto", "float32", "float64"):
+        raise UserError(f"bright_dtype must be auto, float32 or float64, got {bright_dtype!r}")
+    dim_dtype = np.dtype(dim_dtype)
+    if dim_dtype not in (np.float32, np.float64):
+        raise UserError(f"dim_dtype must be float32 or float64, got {dim_dtype}")
+    if workers == "auto":
+        workers = auto_workers()
+    elif isinstance(workers, str) or int(workers) < 1:
+        raise UserError(f"workers must be a positive integer or 'auto', got {workers!r}")
+    workers = int(workers)
+    shp, kshp = np.shape(data), np.shape(kernel)
+    if len(shp) in (2, 3) and len(kshp) in (2, 3):
+        ph, pw = padded_shape(shp[0], shp[1], kshp[-2] | 1, kshp[-1] | 1)
+        if ph * pw * (shp[2] if len(shp) == 3 else 1) < _THREADS_MIN_SAMPLES:
+            workers = 1  # small jobs: handing work to a second thread costs more than it saves
+    with _threads(workers):
+        return _convolve(data, kernel, boundary, hdr_split, bright_k, bright_method, far,
+                         workers, dim_dtype,
+                         DEFAULT_CACHE if cache is None else cache, stimulus_cache, far_mode,
+                         bright_dtype)
+
+
+def _convolve(data, kernel, boundary, hdr_split, bright_k, bright_method, far, workers,
+              dim_dtype, cache, stimulus_cache, far_mode, bright_dtype) -> ConvolutionResult:
     t0 = time.perf_counter()
-    cache = DEFAULT_CACHE if cache is None else cache
-    xs, channels_last = _as_stack(data)
-    C, H, W = xs.shape
+    a = np.asarray(data)
+    if a.ndim not in (2, 3):
+        raise UserError(f"image must be (H, W) or (H, W, C), got {a.shape}")
+    channels_last = a.ndim == 3
+    if a.dtype not in (np.float32, np.float64):
+        a = a.astype(np.float32)
+    H, W = a.shape[:2]
+    C = a.shape[2] if channels_last else 1
+    x = np.ascontiguousarray(a.reshape(H, W, C))
     k = np.asarray(kernel, dtype=np.float64)
     if k.ndim == 2:
         k = k[None]
@@ -471,81 +757,93 @@ def convolve(data: np.ndarray, kernel: np.ndarray, *, boundary: str = "reflect",
     cy, cx = kh // 2, kw // 2
     if np.any(k < 0) or not np.all(np.isfinite(k)):
         raise UserError("kernel must be finite and non-negative")
-    if xs.dtype not in (np.float32, np.float64):
-        xs = xs.astype(np.float32)
-    if not np.isfinite(xs).all() or (xs < 0).any():
-        raise UserError("image must be finite and non-negative (linear luminance)")
-    energy_in = float(xs.sum(dtype=np.float64))
     shape = padded_shape(H, W, kh, kw)
     Hl, Wl = H + kh - 1, W + kw - 1
-    info: dict = {"padded_shape": list(shape), "boundary": boundary}
+    info: dict = {"padded_shape": list(shape), "boundary": boundary, "workers": workers}
 
-    # ---- split (threshold from a strided sample: a heuristic, not a statistic)
+    # ---- threshold for the split (from a strided sample: a heuristic, not a statistic)
+    thr = math.inf
     if hdr_split:
         step = max(1, int(math.ceil(math.sqrt(H * W / 2.5e5))))
-        sample = xs[:, ::step, ::step]
+        sample = x[::step, ::step]
         p99 = float(np.percentile(sample, 99.0)) if sample.size else 0.0
         # an all-black image with a few lit pixels has p99 = 0: then every lit pixel is bright
         thr = bright_k * max(p99, float(np.finfo(np.float32).tiny))
-        mask = xs[0] > thr
-        for c in range(1, C):
-            mask |= xs[c] > thr
-        n_bright = int(np.count_nonzero(mask))
+        # representable in float32 and float64, so that dim + bright = x exactly
+        thr = float(np.float32(thr)) if math.isfinite(thr) and thr < 3e38 else math.inf
+
+    # ---- one pass over the image: checks, energy, split, dim image padded for the FFT
+    t1 = time.perf_counter()
+    cdtype = np.result_type(dim_dtype, np.complex64)
+    Wf = shape[1] // 2 + 1
+    buf = _WORKSPACE.get("buf", (H, shape[1], C), dim_dtype)
+    rowsum = np.empty(H)
+    rowneg = np.empty(H, dtype=np.int64)
+    rowbright = np.empty(H, dtype=np.int64)
+    _prepare(x, thr, buf, rowsum, rowneg, rowbright)
+    energy_in = float(rowsum.sum())
+    if not math.isfinite(energy_in) or rowneg.any():
+        raise UserError("image must be finite and non-negative (linear luminance)")
+    rows = np.nonzero(rowbright)[0]
+    if rows.size:
+        ry, bx = np.nonzero(np.any(x[rows] > thr, axis=-1))
+        ys, xs_ = rows[ry], bx
     else:
-        thr = math.inf
-        mask = None
-        n_bright = 0
+        ys = xs_ = np.zeros(0, dtype=np.int64)
+    n_bright = int(ys.size)
     info["bright_threshold"] = thr if math.isfinite(thr) else None
     info["bright_pixels"] = n_bright
+    info["prepare_seconds"] = time.perf_counter() - t1
 
     digests = [SpectrumCache.digest(k[i]) for i in range(k.shape[0])]
 
-    # ---- dim pass (float32 FFT)
+    # ---- dim pass: rows by real FFT, columns by complex FFT (zero rows padded there only)
     t1 = time.perf_counter()
-    dim = np.minimum(xs, np.asarray(thr, dtype=xs.dtype)) if n_bright else xs
-    key = (shape, np.dtype(dim_dtype).str)
+    key = (shape, dim_dtype.str, "hwc")
+    spec = _WORKSPACE.get("spec", (shape[0], Wf, C), cdtype)
     if stimulus_cache is not None and key in stimulus_cache:
-        dspec = stimulus_cache[key]
+        spec[...] = stimulus_cache[key]
     else:
-        dspec = sfft.rfft2(np.asarray(dim, dtype=dim_dtype), s=shape, workers=workers)
+        spec[:H] = sfft.rfft(buf, axis=1, workers=workers)
+        spec[H:] = 0
+        # in place: the array is already padded, contiguous and complex
+        spec = sfft.fft(spec, axis=0, workers=workers, overwrite_x=True)
         if stimulus_cache is not None:
-            stimulus_cache[key] = dspec
-    if k.shape[0] == 1:
-        dspec = dspec * cache.get(k[0], shape, dim_dtype, workers, digests[0]) \
-            if stimulus_cache is not None else \
-            np.multiply(dspec, cache.get(k[0], shape, dim_dtype, workers, digests[0]), out=dspec)
-        prod = dspec
-    else:
-        prod = np.stack([dspec[c] * cache.get(k[c], shape, dim_dtype, workers, digests[c])
-                         for c in range(C)])
-    lin = sfft.irfft2(prod, s=shape, workers=workers)[:, :Hl, :Wl]
-    del prod
-    out = fold(lin, cy, cx, H, W, boundary)
-    del lin
+            stimulus_cache[key] = spec.copy()
+    kspec = [cache.get(k[i], shape, dim_dtype, workers, digests[i]) for i in range(k.shape[0])]
+    _cmul(spec, kspec[0][None] if len(kspec) == 1 else np.stack(kspec))
+    spec = sfft.ifft(spec, axis=0, workers=workers, overwrite_x=True)
+    # fold the rows here (half-transformed: rows in space, columns in frequency), so the
+    # last inverse transform runs on H rows only; the columns are folded at the end
+    ptr, idx = _gather_index(_axis_map(Hl, -cy, H, boundary), H)
+    folded = _WORKSPACE.get("folded", (H, Wf, C), cdtype)
+    _gather_rows(spec.reshape(spec.shape[0], Wf * C), ptr, idx, folded.reshape(H, Wf * C))
+    r = sfft.irfft(folded, n=shape[1], axis=1, workers=workers)
     info["dim_seconds"] = time.perf_counter() - t1
 
-    # ---- bright pass (float64)
+    # ---- bright pass (direct sums or float64 FFTs), added to the row-folded linear result
     t2 = time.perf_counter()
     method = "none"
     if n_bright:
-        ys, xs_ = np.nonzero(mask)
-        vals = np.ascontiguousarray(
-            np.maximum(xs[:, ys, xs_].astype(np.float64) - thr, 0.0).T)
-        cost_direct = n_bright * kh * kw * C / 1.5e9
+        f32 = bright_dtype == "float32" or (
+            bright_dtype == "auto" and dim_dtype == np.float32 and n_bright <= _BRIGHT_F32_MAX)
+        bdt = np.float32 if f32 else np.float64
+        vals = np.maximum(x[ys, xs_].astype(np.float64) - thr, 0.0)  # (n, C)
+        cost_direct = n_bright * kh * kw * C / (4.5e9 if f32 else 1.5e9)
         cost_fft = 2.0 * C * shape[0] * shape[1] * 2.5e-8
         method = bright_method
         if method == "auto":
             method = "direct" if cost_direct < cost_fft else "fft"
-        start = (0, 0)
         if method == "direct":  # only the block the sources reach
             y0, x0 = int(ys.min()), int(xs_.min())
-            blin = np.zeros((C, int(ys.max()) - y0 + kh, int(xs_.max()) - x0 + kw))
+            blin = np.zeros((C, int(ys.max()) - y0 + kh, int(xs_.max()) - x0 + kw), dtype=bdt)
             fn = _direct_sources if n_bright * kh * kw * C > 4_000_000 else \
                 _direct_sources_serial
-            fn((ys - y0).astype(np.int64), (xs_ - x0).astype(np.int64), vals,
-               np.ascontiguousarray(k), blin)
-            start = (y0, x0)
-        elif method == "fft":
+            fn((ys - y0).astype(np.int64), (xs_ - x0).astype(np.int64),
+               np.ascontiguousarray(vals, dtype=bdt), np.ascontiguousarray(k, dtype=bdt), blin)
+            info["bright_dtype"] = "float32" if f32 else "float64"
+        else:
+            y0 = x0 = 0
             b = np.zeros((C, H, W))
             b[:, ys, xs_] = vals.T
             bspec = sfft.rfft2(b, s=shape, workers=workers)
@@ -554,39 +852,47 @@ def convolve(data: np.ndarray, kernel: np.ndarray, *, boundary: str = "reflect",
             else:
                 for c in range(C):
                     bspec[c] *= cache.get(k[c], shape, np.float64, workers, digests[c])
-            blin = sfft.irfft2(bspec, s=shape, workers=workers)[:, :Hl, :Wl]
-        else:
-            raise UserError(f"bright_method must be auto, direct or fft, got {bright_method!r}")
-        fold_add(out, blin, cy, cx, boundary, start)
+            blin = np.ascontiguousarray(
+                sfft.irfft2(bspec, s=shape, workers=workers)[:, :Hl, :Wl])
+            info["bright_dtype"] = "float64"
+        _add_block_rows(r, blin, _axis_map(blin.shape[1], y0 - cy, H, boundary), x0)
     info["bright_method"] = method
     info["bright_seconds"] = time.perf_counter() - t2
 
     # ---- far pass (the wide glare tail)
     t3 = time.perf_counter()
     far_method = "none"
+    veil = np.zeros(C)
+    add = None
     if far is not None and far.total > 0 and n_bright == 0 and far_mode == "auto":
         # no bright sources: skip the wide-tail pass; its light becomes a uniform veil with
         # exactly its energy (the tail of a low-dynamic-range scene is nearly uniform)
         far_method = "uniform"
-        veil = xs.sum(axis=(1, 2), dtype=np.float64) * far.total / (H * W)
-        out = out + veil[:, None, None].astype(out.dtype)
+        veil = x.sum(axis=(0, 1), dtype=np.float64) * far.total / (H * W)
     elif far is not None and far.total > 0:
         far_method = "coarse"
-        x64 = np.asarray(xs, dtype=np.float64)
+        x64 = np.moveaxis(x, -1, 0).astype(np.float64)
         if n_bright and far.bright_decimate and far.bright_decimate != far.decimate:
             dimx = np.minimum(x64, thr)
             fp = far_pass(dimx, far, boundary, workers)
             fp += far_pass(x64 - dimx, far, boundary, workers, decimate=far.bright_decimate)
         else:
             fp = far_pass(x64, far, boundary, workers)
-        out = out + fp
+        add = np.ascontiguousarray(np.moveaxis(fp, 0, -1)).reshape(H, W * C)
     info["far_seconds"] = time.perf_counter() - t3
     info["far_method"] = far_method
 
-    np.clip(out, 0.0, None, out=out)
-    energy_out = float(out.sum(dtype=np.float64))
-    res = np.ascontiguousarray(np.moveaxis(out, 0, -1) if channels_last else out[0],
-                               dtype=np.float32)
+    # ---- column fold + far pass + clip at 0 + float32, one pass
+    t4 = time.perf_counter()
+    res = np.empty((H, W, C), dtype=np.float32)
+    rowsum = np.empty(H)
+    s0, d0, ln, rv = _column_segments(Wl, -cx, W, boundary)
+    _finish(r, s0, d0, ln, rv, np.tile(np.asarray(veil, dtype=r.dtype), W),
+            np.zeros((1, 1)) if add is None else add, add is not None, res, rowsum)
+    energy_out = float(rowsum.sum())
+    info["finish_seconds"] = time.perf_counter() - t4
+    if not channels_last:
+        res = res.reshape(H, W)
     info.update(energy_in=energy_in, energy_out=energy_out,
                 energy_rel_error=(abs(energy_out - energy_in) / energy_in) if energy_in else 0.0,
                 seconds=time.perf_counter() - t0)

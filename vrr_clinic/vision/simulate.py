@@ -56,7 +56,7 @@ DEFAULT_GLARE = GlareModel()
 
 def simulate(image: HDRImage, psf: EyePSF, *, glare: GlareModel | None = DEFAULT_GLARE,
              boundary: str = "reflect", hdr_split: bool = True, bright_k: float = 10.0,
-             near_radius_px: int = 128, use_rgb: bool = True, workers: int = 2,
+             near_radius_px: int = 128, use_rgb: bool = True, workers: int | str = "auto",
              far_mode: str = "auto", glare_quality: str = "accurate") -> Simulation:
     """``glare_quality``: ``accurate`` applies the bright sources' wide tail on a grid
     decimated by 2 (full resolution below 1 Mpx); ``fast`` uses the dim image's step (4).
