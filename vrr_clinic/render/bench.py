@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import statistics
 import time
 
@@ -37,6 +38,8 @@ def throughput(size: int = 512, spp: int = 16, repeats: int = 3, threads: int | 
             totals.append(r["camera_rays"] / r["seconds"])
             per_cpu.append(r["camera_rays"] / cpu)
         return {"lens": "dgauss.50mm", "surfaces": cam.path.n_surfaces, "size": size,
+                "load_average_1min": os.getloadavg()[0],
+                "block_kernel": bool(cam.path.back_quadric),
                 "spp": spp, "threads": numba.get_num_threads(),
                 "rays_per_s_trace_median": statistics.median(rates),
                 "rays_per_s_end_to_end_median": statistics.median(totals),
@@ -90,11 +93,33 @@ def error_vs_samples(size: int = 128, ref_spp: int = 1024, spps=(1, 4, 16, 64, 2
     return {"reference_spp": ref_spp, "size": size, "rows": rows}
 
 
+def peer_ratio(pairs: int = 5, size: int = 512, spp: int = 16) -> dict:
+    """Camera rays/s end to end against the core's own trace benchmark
+    (``vrr bench trace --lens dgauss.50mm``: 1 M collimated rays, pure optics), run as
+    interleaved pairs so both see the same machine load; medians of the per-pair ratios."""
+    from ..optics.bench import trace_benchmark
+
+    rows = []
+    for _ in range(pairs):
+        core = trace_benchmark(lens="dgauss.50mm", rays=1_000_000, repeats=1)
+        ours = throughput(size, spp, repeats=1)
+        rows.append({"core_trace_rays_per_s": core["rays_per_s"],
+                     "render_end_to_end_rays_per_s": ours["rays_per_s_end_to_end_median"],
+                     "ratio": ours["rays_per_s_end_to_end_median"] / core["rays_per_s"],
+                     "load_average_1min": os.getloadavg()[0]})
+    return {"pairs": rows,
+            "core_trace_median": statistics.median(r["core_trace_rays_per_s"] for r in rows),
+            "render_end_to_end_median": statistics.median(
+                r["render_end_to_end_rays_per_s"] for r in rows),
+            "ratio_median": statistics.median(r["ratio"] for r in rows)}
+
+
 def run_benchmarks(quick: bool = False, repeats: int = 3) -> dict:
-    out = {"machine": "2-core shared x86_64"}
+    out = {"machine": "2-core shared x86_64", "load_average": list(os.getloadavg())}
     size = 256 if quick else 512
     out["throughput_2_threads"] = throughput(size, 16, repeats)
     out["throughput_1_thread"] = throughput(size, 16, repeats, threads=1)
+    out["peer_core_trace"] = peer_ratio(3 if quick else 5, size)
     out[f"navarro_{size}x{size}x16"] = navarro_image(size, 16, repeats)
     out["error_vs_samples"] = error_vs_samples(64 if quick else 128,
                                                256 if quick else 1024,

@@ -26,12 +26,15 @@ from numba import njit, prange
 
 from ..errors import UserError
 from . import optics_path as OP
-from .rng import key, uniform
-from .scene import Scene, shade_ray
+from .rng import key, key_from, key_prefix, uniform
+from .scene import Scene, shade_chunk
 
 #: default wavelengths: photopic peak for eyes, d-line for lens tables
 EYE_WAVELENGTH_NM = 555.0
 LENS_WAVELENGTH_NM = 587.6
+#: rays per chunk (struct-of-arrays buffers traced surface by surface by the core's block
+#: kernel; 2048 x 8 arrays of float64 stay in L2)
+CHUNK_RAYS = 2048
 #: retina radius used when an eye model has a flat retina (Escudero-Sanz & Navarro 1999)
 DEFAULT_RETINA_RADIUS_MM = -12.0
 
@@ -168,21 +171,19 @@ def _eye_camera(eye, wl: float, curved_retina: bool, correction) -> Camera:
 # forward (light) tracing: point emitters, focusing, spot sizes
 
 
-@njit(cache=True, parallel=True)
-def _forward_kernel(fk, fp, fa, fn, fg, stop, src, at_inf,
-                    disk_z, disk_r, back_mm, nside, seed, hits, wts):
-    """Rays from a point source (or a direction at infinity) through a disk on the plane
-    z = disk_z, stratified on an nside x nside grid mapped to the disk, traced by the core
-    kernel through the system (``fk..fg``: its packed arrays) onto the film / retina
-    (surfaces [0, stop), the image surface last); record image hits."""
-    n = nside * nside
-    rec = np.zeros((0, 3, 0))
-    for k in prange(n):
-        kk = key(seed, k, 7)
-        i = k % nside
-        j = k // nside
-        a = (i + uniform(kk, 0)) / nside
-        b = (j + uniform(kk, 1)) / nside
+@njit(cache=True, inline="always")
+def _forward_ray(k, nside, seed, stream, concentric, src, at_inf, disk_z, disk_r, back_mm):
+    """Ray ``k`` of a forward (light) bundle from a point source (or a direction at
+    infinity) through a disk on the plane z = disk_z, stratified on an nside x nside grid
+    mapped to the disk (``concentric``: Shirley-Chiu equal-area map, else polar).
+    Returns (px, py, pz, dx, dy, dz, weight, ok); weight: flux share of the ray (cos of the
+    disk plane over d^2 for a point source, 1 at infinity)."""
+    kk = key(seed, k, stream)
+    i = k % nside
+    j = k // nside
+    a = (i + uniform(kk, 0)) / nside
+    b = (j + uniform(kk, 1)) / nside
+    if concentric:
         # concentric (Shirley-Chiu) square -> disk map: equal-area, keeps the strata
         sa = 2.0 * a - 1.0
         sb = 2.0 * b - 1.0
@@ -197,83 +198,92 @@ def _forward_kernel(fk, fp, fa, fn, fg, stop, src, at_inf,
             th = 0.5 * math.pi - 0.25 * math.pi * sa / sb
         tx = disk_r * rr * math.cos(th)
         ty = disk_r * rr * math.sin(th)
-        if at_inf:
-            dx, dy, dz = src[0], src[1], src[2]
-            if dz <= 0.0:
-                wts[k] = 0.0
-                hits[0, k] = np.nan
-                hits[1, k] = np.nan
-                continue
-            px = tx - dx / dz * back_mm
-            py = ty - dy / dz * back_mm
-            pz = disk_z - back_mm
+    else:
+        rr = disk_r * math.sqrt(a)
+        th = 2.0 * math.pi * b
+        tx = rr * math.cos(th)
+        ty = rr * math.sin(th)
+    if at_inf:
+        dx, dy, dz = src[0], src[1], src[2]
+        if concentric and dz <= 0.0:
+            return 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, False
+        px = tx - dx / dz * back_mm
+        py = ty - dy / dz * back_mm
+        pz = disk_z - back_mm
+        return px, py, pz, dx, dy, dz, 1.0, True
+    px, py, pz = src[0], src[1], src[2]
+    dx = tx - px
+    dy = ty - py
+    dz = disk_z - pz
+    nn = math.sqrt(dx * dx + dy * dy + dz * dz)
+    dx /= nn
+    dy /= nn
+    dz /= nn
+    return px, py, pz, dx, dy, dz, abs(dz) / (nn * nn), True
+
+
+@njit(cache=True)
+def _forward_chunk(k0, k1, fk, fp, fa, fn, fg, fruns, src, at_inf, disk_z, disk_r,
+                   back_mm, nside, seed, stream, concentric, out, wts):
+    """Rays [k0, k1) of a forward bundle, traced as one chunk by the core through the
+    surface runs ``fruns`` of the camera system (:func:`optics_path.chunk_runs`); ``out``
+    (>= 2, N) gets the end positions (and, when it has 6 rows, directions) of the rays that
+    arrive, NaN for the others; ``wts`` (N,) the flux weights (0 for lost rays)."""
+    m = k1 - k0
+    pos = np.empty((3, m))
+    dirs = np.empty((3, m))
+    opl = np.zeros(m)
+    st = np.empty(m, np.uint8)
+    w = np.empty(m)
+    for q in range(m):
+        px, py, pz, dx, dy, dz, wt, ok = _forward_ray(k0 + q, nside, seed, stream, concentric,
+                                                      src, at_inf, disk_z, disk_r, back_mm)
+        pos[0, q] = px
+        pos[1, q] = py
+        pos[2, q] = pz
+        dirs[0, q] = dx
+        dirs[1, q] = dy
+        dirs[2, q] = dz
+        w[q] = wt
+        st[q] = OP.ALIVE if ok else OP.MISSED
+    OP.trace_chunk(fk, fp, fa, fn, fg, fruns, 0, m, pos, dirs, opl, st)
+    rows = out.shape[0]
+    for q in range(m):
+        k = k0 + q
+        if st[q] == OP.ALIVE:
+            for r in range(min(rows, 3)):
+                out[r, k] = pos[r, q]
+            for r in range(3, rows):
+                out[r, k] = dirs[r - 3, q]
+            wts[k] = w[q]
         else:
-            px, py, pz = src[0], src[1], src[2]
-            dx = tx - px
-            dy = ty - py
-            dz = disk_z - pz
-            nn = math.sqrt(dx * dx + dy * dy + dz * dz)
-            dx /= nn
-            dy /= nn
-            dz /= nn
-        qx, qy, qz, ex, ey, ez, st = OP.trace_fwd_one(fk, fp, fa, fn, fg, stop, px, py, pz,
-                                                      dx, dy, dz, rec)
-        if st == OP.ALIVE:
-            hits[0, k] = qx
-            hits[1, k] = qy
-            # weight: flux share of this ray (cos of the disk plane for a point source)
-            wts[k] = 1.0 if at_inf else abs(dz) / (nn * nn)
-        else:
-            hits[0, k] = np.nan
-            hits[1, k] = np.nan
+            for r in range(rows):
+                out[r, k] = np.nan
             wts[k] = 0.0
+
+
+@njit(cache=True, parallel=True)
+def _forward_kernel(fk, fp, fa, fn, fg, fruns, src, at_inf, disk_z, disk_r, back_mm,
+                    nside, seed, stream, concentric, out, wts):
+    """A forward (light-traced) bundle of nside^2 rays (see :func:`_forward_ray`) through
+    the camera system (``fk..fg``: its packed arrays, ``fruns`` its run table, see
+    :func:`optics_path.trace_chunk`), in chunks of CHUNK_RAYS, parallel over chunks."""
+    n = nside * nside
+    nch = (n + CHUNK_RAYS - 1) // CHUNK_RAYS
+    for c in prange(nch):
+        k0 = c * CHUNK_RAYS
+        _forward_chunk(k0, min(n, k0 + CHUNK_RAYS), fk, fp, fa, fn, fg, fruns, src,
+                       at_inf, disk_z, disk_r, back_mm, nside, seed, stream, concentric, out,
+                       wts)
 
 
 def _forward_state(path, src, at_inf, disk_z, disk_r, back_mm, nside, seed):
     """Forward-trace; return image-space positions+directions after the last surface."""
     n = nside * nside
     out = np.full((6, n), np.nan)
-    _forward_state_kernel(*path.fwd, path.n_surfaces, src, at_inf, disk_z, disk_r, back_mm,
-                          nside, seed, out)
+    _forward_kernel(*path.fwd, path.fwd_exit_runs, src, at_inf, disk_z,
+                    disk_r, back_mm, nside, seed, 11, False, out, np.empty(n))
     return out
-
-
-@njit(cache=True, parallel=True)
-def _forward_state_kernel(fk, fp, fa, fn, fg, stop, src, at_inf, disk_z, disk_r, back_mm,
-                          nside, seed, out):
-    n = nside * nside
-    rec = np.zeros((0, 3, 0))
-    for k in prange(n):
-        kk = key(seed, k, 11)
-        a = ((k % nside) + uniform(kk, 0)) / nside
-        b = ((k // nside) + uniform(kk, 1)) / nside
-        rr = disk_r * math.sqrt(a)
-        th = 2.0 * math.pi * b
-        tx = rr * math.cos(th)
-        ty = rr * math.sin(th)
-        if at_inf:
-            dx, dy, dz = src[0], src[1], src[2]
-            px = tx - dx / dz * back_mm
-            py = ty - dy / dz * back_mm
-            pz = disk_z - back_mm
-        else:
-            px, py, pz = src[0], src[1], src[2]
-            dx = tx - px
-            dy = ty - py
-            dz = disk_z - pz
-            nn = math.sqrt(dx * dx + dy * dy + dz * dz)
-            dx /= nn
-            dy /= nn
-            dz /= nn
-        qx, qy, qz, ex, ey, ez, st = OP.trace_fwd_one(fk, fp, fa, fn, fg, stop, px, py, pz,
-                                                      dx, dy, dz, rec)
-        if st == OP.ALIVE:
-            out[0, k] = qx
-            out[1, k] = qy
-            out[2, k] = qz
-            out[3, k] = ex
-            out[4, k] = ey
-            out[5, k] = ez
 
 
 def _sampling_disk(cam: Camera) -> tuple[float, float]:
@@ -304,8 +314,8 @@ def light_trace_point(cam: Camera, src_kind: float, src_xyz, nside: int = 256,
     disk_z, disk_r = _sampling_disk(cam)
     hits = np.empty((2, nside * nside))
     wts = np.empty(nside * nside)
-    _forward_kernel(*p.fwd, p.n_surfaces + 1, src, at_inf, disk_z,
-                    disk_r, disk_z - p.front_z_mm + 5.0, nside, seed, hits, wts)
+    _forward_kernel(*p.fwd, p.fwd_runs, src, at_inf, disk_z, disk_r,
+                    disk_z - p.front_z_mm + 5.0, nside, seed, 7, True, hits, wts)
     area_mm2 = math.pi * disk_r ** 2
     n = nside * nside
     if at_inf:
@@ -491,67 +501,76 @@ def focus_eye(cam: Camera, src: str, focus_m: float, pupil_mm: float, curved_ret
 
 
 
-@njit(cache=True, parallel=True)
-def _bounds_kernel(bk, bp, ba, bn, bg, img_c, img_k, img_z, rear_z, half, rmax, nbins, nrad,
-                   angles, grid, out, mask):
+@njit(cache=True)
+def _bounds_bin(b, bk, bp, ba, bn, bg, runs, img_c, img_k, img_z, rear_z, half, rmax, nbins,
+                nrad, angles, grid, out, mask):
+    """One film-radius bin of :func:`_bounds_kernel` (a separate, serially compiled
+    function: faster than the same code inside the ``prange`` body)."""
     m = grid * grid
     cell = 2.0 * half / grid
+    x0 = 1e300
+    x1 = -1e300
+    y0 = 1e300
+    y1 = -1e300
+    pos = np.empty((3, m))
+    dirs = np.empty((3, m))
+    opl = np.empty(m)
+    st = np.empty(m, np.uint8)
+    for ir in range(nrad):
+        r = rmax * (b + (ir + 0.5) / nrad) / nbins
+        for ia in range(angles.shape[0]):
+            ca = math.cos(angles[ia])
+            sa = math.sin(angles[ia])
+            fx = r * ca
+            fy = r * sa
+            fz, _, _, _ = OP.image_sag(img_c, img_k, fx, fy)
+            fz += img_z
+            # grid of rays from the film point to the rear-element plane, in the reversed
+            # system's frame (z mirrored)
+            for q in range(m):
+                ex = -half + (q % grid + 0.5) * cell
+                ey = -half + (q // grid + 0.5) * cell
+                ddx = ex - fx
+                ddy = ey - fy
+                ddz = rear_z - fz
+                nn = math.sqrt(ddx * ddx + ddy * ddy + ddz * ddz)
+                pos[0, q] = fx
+                pos[1, q] = fy
+                pos[2, q] = -fz
+                dirs[0, q] = ddx / nn
+                dirs[1, q] = ddy / nn
+                dirs[2, q] = -ddz / nn
+                opl[q] = 0.0
+                st[q] = 0
+            OP.trace_chunk(bk, bp, ba, bn, bg, runs, 0, m, pos, dirs, opl, st)
+            for q in range(m):
+                if st[q] != OP.ALIVE:
+                    continue
+                ex = -half + (q % grid + 0.5) * cell
+                ey = -half + (q // grid + 0.5) * cell
+                # rotate the pupil point back to the reference azimuth (+x)
+                rx = ca * ex + sa * ey
+                ry = -sa * ex + ca * ey
+                mi = int((rx + half) / cell)
+                mj = int((ry + half) / cell)
+                if 0 <= mi < grid and 0 <= mj < grid:
+                    mask[b, mj, mi] = 1
+                x0 = min(x0, rx - cell)
+                x1 = max(x1, rx + cell)
+                y0 = min(y0, ry - cell)
+                y1 = max(y1, ry + cell)
+    out[b, 0] = x0
+    out[b, 1] = x1
+    out[b, 2] = y0
+    out[b, 3] = y1
+
+
+@njit(cache=True, parallel=True)
+def _bounds_kernel(bk, bp, ba, bn, bg, runs, img_c, img_k, img_z, rear_z, half, rmax, nbins,
+                   nrad, angles, grid, out, mask):
     for b in prange(nbins):
-        x0 = 1e300
-        x1 = -1e300
-        y0 = 1e300
-        y1 = -1e300
-        px = np.empty(m)
-        py = np.empty(m)
-        pz = np.empty(m)
-        dx = np.empty(m)
-        dy = np.empty(m)
-        dz = np.empty(m)
-        st = np.empty(m, np.uint8)
-        for ir in range(nrad):
-            r = rmax * (b + (ir + 0.5) / nrad) / nbins
-            for ia in range(angles.shape[0]):
-                ca = math.cos(angles[ia])
-                sa = math.sin(angles[ia])
-                fx = r * ca
-                fy = r * sa
-                fz, _, _, _ = OP.image_sag(img_c, img_k, fx, fy)
-                fz += img_z
-                for q in range(m):
-                    ex = -half + (q % grid + 0.5) * cell
-                    ey = -half + (q // grid + 0.5) * cell
-                    ddx = ex - fx
-                    ddy = ey - fy
-                    ddz = rear_z - fz
-                    nn = math.sqrt(ddx * ddx + ddy * ddy + ddz * ddz)
-                    px[q] = fx
-                    py[q] = fy
-                    pz[q] = fz
-                    dx[q] = ddx / nn
-                    dy[q] = ddy / nn
-                    dz[q] = ddz / nn
-                    st[q] = 0
-                OP.trace_back_batch(bk, bp, ba, bn, bg, px, py, pz, dx, dy, dz, st)
-                for q in range(m):
-                    if st[q] != OP.ALIVE:
-                        continue
-                    ex = -half + (q % grid + 0.5) * cell
-                    ey = -half + (q // grid + 0.5) * cell
-                    # rotate the pupil point back to the reference azimuth (+x)
-                    rx = ca * ex + sa * ey
-                    ry = -sa * ex + ca * ey
-                    mi = int((rx + half) / cell)
-                    mj = int((ry + half) / cell)
-                    if 0 <= mi < grid and 0 <= mj < grid:
-                        mask[b, mj, mi] = 1
-                    x0 = min(x0, rx - cell)
-                    x1 = max(x1, rx + cell)
-                    y0 = min(y0, ry - cell)
-                    y1 = max(y1, ry + cell)
-        out[b, 0] = x0
-        out[b, 1] = x1
-        out[b, 2] = y0
-        out[b, 3] = y1
+        _bounds_bin(b, bk, bp, ba, bn, bg, runs, img_c, img_k, img_z, rear_z, half, rmax,
+                    nbins, nrad, angles, grid, out, mask)
 
 
 def exit_pupil_bounds(cam: Camera, rmax_mm: float, nbins: int = 64, grid: int = 64,
@@ -570,7 +589,7 @@ def exit_pupil_bounds(cam: Camera, rmax_mm: float, nbins: int = 64, grid: int = 
     out = np.zeros((nbins, 4))
     g1 = 32
     mask = np.zeros((nbins, g1, g1), np.uint8)
-    _bounds_kernel(*p.back, p.image_curvature, p.image_kk, p.image_z_mm,
+    _bounds_kernel(*p.back, p.back_runs, p.image_curvature, p.image_kk, p.image_z_mm,
                    p.rear_z_mm, half, rmax_mm, nbins, nrad, angles, g1, out, mask)
     ok = out[:, 0] <= out[:, 1]
     if ok.any():
@@ -579,7 +598,7 @@ def exit_pupil_bounds(cam: Camera, rmax_mm: float, nbins: int = 64, grid: int = 
     # pass 2: the requested grid over that region only (fine cells: a tight mask)
     out = np.zeros((nbins, 4))
     mask = np.zeros((nbins, grid, grid), np.uint8)
-    _bounds_kernel(*p.back, p.image_curvature, p.image_kk, p.image_z_mm,
+    _bounds_kernel(*p.back, p.back_runs, p.image_curvature, p.image_kk, p.image_z_mm,
                    p.rear_z_mm, half, rmax_mm, nbins, nrad, angles, grid, out, mask)
     empty = out[:, 0] > out[:, 1]
     out[empty] = 0.0
@@ -782,7 +801,8 @@ def render(cam: Camera, scene: Scene, *, width: int = 256, height: int = 256,
     if geometry:
         _render_kernel(np.ascontiguousarray(centers), np.ascontiguousarray(halfs),
                        np.arange(n, dtype=np.int64), spp, seed, 0, *p.back,
-                       p.image_curvature, p.image_kk, p.image_z_mm, p.rear_z_mm, pmask.cells,
+                       p.back_runs, p.image_curvature, p.image_kk, p.image_z_mm,
+                       p.rear_z_mm, pmask.cells,
                        pmask.offsets, pmask.half_mm, pmask.cell_mm, rmax, sym, n2, S, s_sum,
                        s_sum2, s_n, s_vig, s_hit)
     passes = 1
@@ -804,7 +824,7 @@ def render(cam: Camera, scene: Scene, *, width: int = 256, height: int = 256,
                 av = np.zeros(sel.size, np.int64)
                 ah = np.zeros(sel.size, np.int64)
                 _render_kernel(sub_c, sub_h, sel.astype(np.int64), spp, seed, 1, *p.back,
-                               p.image_curvature, p.image_kk, p.image_z_mm,
+                               p.back_runs, p.image_curvature, p.image_kk, p.image_z_mm,
                                p.rear_z_mm, pmask.cells, pmask.offsets, pmask.half_mm,
                                pmask.cell_mm, rmax, sym, n2, S, a1, a2, an, av, ah)
                 s_sum[sel] += a1
@@ -890,139 +910,183 @@ def render(cam: Camera, scene: Scene, *, width: int = 256, height: int = 256,
     return out
 
 
-@njit(cache=True, parallel=True)
-def _render_kernel(centers, halfs, ids, nsamp, seed, pass_id, bk, bp, ba, bn, bg, img_c, img_k,
-                   img_z, rear_z, cells, offs, half, cellmm, rmax, symmetric_rot, n2, S,
-                   out_sum, out_sum2, out_n, out_vig, out_hit):
-    """Trace ``nsamp`` camera rays for each pixel / receptor box (global ids ``ids``),
-    accumulating irradiance sums, squared sums, counts, vignetted and scene-hit counts.
-
-    Pixels are processed in chunks; each chunk's rays are generated into struct-of-arrays
-    buffers, traced backward through the optics by the core kernel (reversed system
-    ``bk..bg``), then shaded."""
-    npx = centers.shape[0]
-    nb = offs.shape[0] - 1
-    gridn = int(round(2.0 * half / cellmm))
-    # strata: the largest square grid not above nsamp; extra samples are unstratified
+@njit(cache=True, inline="always")
+def _strata(nsamp):
+    """Side g of the largest square grid of strata not above ``nsamp`` (extra samples are
+    unstratified)."""
     g = 1
     while (g + 1) * (g + 1) <= nsamp:
         g += 1
+    return g
+
+
+@njit(cache=True, inline="always")
+def _gen_chunk(centers, halfs, ids, p0, p1, nsamp, g, seed, pass_id, img_c, img_k, img_z,
+               rear_z, cells, offs, half, cellmm, gridn, rmax, symmetric_rot, n2, pos, dirs,
+               w, st, perm):
+    """Camera rays for pixels / receptor boxes [p0, p1), ``nsamp`` each, into chunk buffers:
+    film point jittered over the box, pupil point stratified over the bin's passing cells of
+    the exit-pupil mask. ``pos``, ``dirs`` (3, m) are written in the *reversed system's*
+    frame (camera z mirrored), ready for the core kernel; ``w`` gets the radiometric weight,
+    ``st`` ALIVE or VIGNETTED (no pupil cell: never traced)."""
     gg = g * g
-    chunk = max(1, 2048 // nsamp)
+    nb = offs.shape[0] - 1
+    j = 0
+    for p in range(p0, p1):
+        cx = centers[p, 0]
+        cy = centers[p, 1]
+        hx = halfs[p, 0]
+        hy = halfs[p, 1]
+        # pixel strata and pupil strata are paired by a random permutation per pixel and
+        # pass (a fixed pairing would sample only gg of the gg^2 stratum pairs: biased)
+        kpre = key_prefix(seed, ids[p])
+        kp = key_from(kpre, pass_id * 1000003 + 999983)
+        for q in range(gg):
+            perm[q] = q
+        for q in range(gg - 1, 0, -1):
+            r_ = int(uniform(kp, q) * (q + 1))
+            if r_ > q:
+                r_ = q
+            tmp = perm[q]
+            perm[q] = perm[r_]
+            perm[r_] = tmp
+        for k in range(nsamp):
+            kk = key_from(kpre, pass_id * 1000003 + k)
+            if k < gg:
+                cell = k
+                a = ((cell % g) + uniform(kk, 0)) / g
+                b = ((cell // g) + uniform(kk, 1)) / g
+            else:
+                cell = -1
+                a = uniform(kk, 0)
+                b = uniform(kk, 1)
+            fx = cx + (2.0 * a - 1.0) * hx
+            fy = cy + (2.0 * b - 1.0) * hy
+            fz, nx, ny, nz = OP.image_sag(img_c, img_k, fx, fy)
+            fz += img_z
+            pos[0, j] = fx
+            pos[1, j] = fy
+            pos[2, j] = -fz
+            dirs[0, j] = 0.0
+            dirs[1, j] = 0.0
+            dirs[2, j] = 1.0
+            w[j] = 0.0
+            st[j] = OP.VIGNETTED
+            r = math.sqrt(fx * fx + fy * fy)
+            ib = int(r / rmax * nb)
+            if ib < nb:
+                c0 = offs[ib]
+                ncell = offs[ib + 1] - c0
+                area = ncell * cellmm * cellmm
+                if ncell > 0:
+                    # the pupil sample: stratified over this bin's passing cells (1-D over
+                    # the raster-ordered list), paired with the pixel stratum by ``perm``
+                    if cell >= 0:
+                        u = (perm[cell] + uniform(kk, 2)) / gg
+                    else:
+                        u = uniform(kk, 2)
+                    ci = int(u * ncell)
+                    if ci >= ncell:
+                        ci = ncell - 1
+                    q = cells[c0 + ci]
+                    ex = -half + ((q % gridn) + uniform(kk, 3)) * cellmm
+                    ey = -half + ((q // gridn) + uniform(kk, 4)) * cellmm
+                    if symmetric_rot and r > 0.0:
+                        ca = fx / r
+                        sa = fy / r
+                        ex, ey = ca * ex - sa * ey, sa * ex + ca * ey
+                    ddx = ex - fx
+                    ddy = ey - fy
+                    ddz = rear_z - fz
+                    d2 = ddx * ddx + ddy * ddy + ddz * ddz
+                    nn = math.sqrt(d2)
+                    ddx /= nn
+                    ddy /= nn
+                    ddz /= nn
+                    dirs[0, j] = ddx
+                    dirs[1, j] = ddy
+                    dirs[2, j] = -ddz
+                    cos_f = abs(ddx * nx + ddy * ny + ddz * nz)
+                    w[j] = cos_f * abs(ddz) * area / d2 * n2
+                    st[j] = OP.ALIVE
+            j += 1
+
+
+@njit(cache=True, inline="always")
+def _accumulate_chunk(p0, p1, nsamp, w, st, L, hit, out_sum, out_sum2, out_n, out_vig,
+                      out_hit):
+    """Accumulate the shaded chunk (radiance ``L`` per ray) per pixel / receptor."""
+    j = 0
+    for p in range(p0, p1):
+        s1 = 0.0
+        s2 = 0.0
+        vig = 0
+        hitc = 0
+        for _k in range(nsamp):
+            if st[j] != OP.ALIVE:
+                vig += 1
+            else:
+                if hit[j] != 0:
+                    hitc += 1
+                v = L[j] * w[j]
+                s1 += v
+                s2 += v * v
+            j += 1
+        out_sum[p] += s1
+        out_sum2[p] += s2
+        out_n[p] += nsamp
+        out_vig[p] += vig
+        out_hit[p] += hitc
+
+
+@njit(cache=True)
+def _render_chunk(p0, p1, centers, halfs, ids, nsamp, g, seed, pass_id, bk, bp, ba, bn, bg,
+                  runs, img_c, img_k, img_z, rear_z, cells, offs, half, cellmm, gridn, rmax,
+                  symmetric_rot, n2, S, out_sum, out_sum2, out_n, out_vig, out_hit):
+    """One chunk of :func:`_render_kernel`: pixels [p0, p1). A separate (serially compiled)
+    function: the same code inlined into the ``prange`` body ran 1.8x slower."""
+    m = (p1 - p0) * nsamp
+    pos = np.empty((3, m))
+    dirs = np.empty((3, m))
+    opl = np.zeros(m)
+    w = np.empty(m)
+    st = np.empty(m, np.uint8)
+    perm = np.empty(g * g, np.int64)
+    _gen_chunk(centers, halfs, ids, p0, p1, nsamp, g, seed, pass_id, img_c, img_k, img_z,
+               rear_z, cells, offs, half, cellmm, gridn, rmax, symmetric_rot, n2, pos, dirs,
+               w, st, perm)
+    OP.trace_chunk(bk, bp, ba, bn, bg, runs, 0, m, pos, dirs, opl, st)
+    L = np.empty(m)
+    hit = np.empty(m, np.uint8)
+    shade_chunk(S, 0, m, pos, dirs, st, True, L, hit)
+    _accumulate_chunk(p0, p1, nsamp, w, st, L, hit, out_sum, out_sum2, out_n, out_vig,
+                      out_hit)
+
+
+@njit(cache=True, parallel=True)
+def _render_kernel(centers, halfs, ids, nsamp, seed, pass_id, bk, bp, ba, bn, bg, runs,
+                   img_c, img_k, img_z, rear_z, cells, offs, half, cellmm, rmax,
+                   symmetric_rot, n2, S, out_sum, out_sum2, out_n, out_vig, out_hit):
+    """Trace ``nsamp`` camera rays for each pixel / receptor box (global ids ``ids``),
+    accumulating irradiance sums, squared sums, counts, vignetted and scene-hit counts.
+
+    Pixels are processed in chunks of about :data:`CHUNK_RAYS` rays (parallel over chunks);
+    each chunk's rays are generated into struct-of-arrays buffers, traced backward through
+    the optics by the core (reversed system ``bk..bg``, run table ``runs``: the core's
+    surface-outer block kernel for its quadric runs, see :func:`optics_path.trace_chunk`),
+    then shaded."""
+    npx = centers.shape[0]
+    gridn = int(round(2.0 * half / cellmm))
+    g = _strata(nsamp)
+    chunk = max(1, CHUNK_RAYS // nsamp)
     nch = (npx + chunk - 1) // chunk
     for ch in prange(nch):
         p0 = ch * chunk
         p1 = min(npx, p0 + chunk)
-        m = (p1 - p0) * nsamp
-        px = np.empty(m)
-        py = np.empty(m)
-        pz = np.empty(m)
-        dx = np.empty(m)
-        dy = np.empty(m)
-        dz = np.empty(m)
-        w = np.zeros(m)
-        st = np.empty(m, np.uint8)
-        perm = np.empty(gg, np.int64)
-        j = 0
-        for p in range(p0, p1):
-            cx = centers[p, 0]
-            cy = centers[p, 1]
-            hx = halfs[p, 0]
-            hy = halfs[p, 1]
-            # pixel strata and pupil strata are paired by a random permutation per pixel and
-            # pass (a fixed pairing would sample only gg of the gg^2 stratum pairs: biased)
-            kp = key(seed, ids[p], pass_id * 1000003 + 999983)
-            for q in range(gg):
-                perm[q] = q
-            for q in range(gg - 1, 0, -1):
-                r_ = int(uniform(kp, q) * (q + 1))
-                if r_ > q:
-                    r_ = q
-                tmp = perm[q]
-                perm[q] = perm[r_]
-                perm[r_] = tmp
-            for k in range(nsamp):
-                kk = key(seed, ids[p], pass_id * 1000003 + k)
-                if k < gg:
-                    cell = k
-                    a = ((cell % g) + uniform(kk, 0)) / g
-                    b = ((cell // g) + uniform(kk, 1)) / g
-                else:
-                    cell = -1
-                    a = uniform(kk, 0)
-                    b = uniform(kk, 1)
-                fx = cx + (2.0 * a - 1.0) * hx
-                fy = cy + (2.0 * b - 1.0) * hy
-                fz, nx, ny, nz = OP.image_sag(img_c, img_k, fx, fy)
-                fz += img_z
-                px[j] = fx
-                py[j] = fy
-                pz[j] = fz
-                dx[j] = 0.0
-                dy[j] = 0.0
-                dz[j] = -1.0
-                st[j] = OP.VIGNETTED
-                r = math.sqrt(fx * fx + fy * fy)
-                ib = int(r / rmax * nb)
-                if ib < nb:
-                    c0 = offs[ib]
-                    ncell = offs[ib + 1] - c0
-                    area = ncell * cellmm * cellmm
-                    if ncell > 0:
-                        # the pupil sample: stratified over this bin's passing cells (1-D over
-                        # the raster-ordered list), paired with the pixel stratum by ``perm``
-                        if cell >= 0:
-                            u = (perm[cell] + uniform(kk, 2)) / gg
-                        else:
-                            u = uniform(kk, 2)
-                        ci = int(u * ncell)
-                        if ci >= ncell:
-                            ci = ncell - 1
-                        q = cells[c0 + ci]
-                        ex = -half + ((q % gridn) + uniform(kk, 3)) * cellmm
-                        ey = -half + ((q // gridn) + uniform(kk, 4)) * cellmm
-                        if symmetric_rot and r > 0.0:
-                            ca = fx / r
-                            sa = fy / r
-                            ex, ey = ca * ex - sa * ey, sa * ex + ca * ey
-                        ddx = ex - fx
-                        ddy = ey - fy
-                        ddz = rear_z - fz
-                        d2 = ddx * ddx + ddy * ddy + ddz * ddz
-                        nn = math.sqrt(d2)
-                        ddx /= nn
-                        ddy /= nn
-                        ddz /= nn
-                        dx[j] = ddx
-                        dy[j] = ddy
-                        dz[j] = ddz
-                        cos_f = abs(ddx * nx + ddy * ny + ddz * nz)
-                        w[j] = cos_f * abs(ddz) * area / d2 * n2
-                        st[j] = OP.ALIVE
-                j += 1
-        OP.trace_back_batch(bk, bp, ba, bn, bg, px, py, pz, dx, dy, dz, st)
-        j = 0
-        for p in range(p0, p1):
-            s1 = 0.0
-            s2 = 0.0
-            vig = 0
-            hitc = 0
-            for _k in range(nsamp):
-                if st[j] != OP.ALIVE:
-                    vig += 1
-                else:
-                    L, h = shade_ray(S, px[j], py[j], pz[j], dx[j], dy[j], dz[j])
-                    if h != 0:
-                        hitc += 1
-                    v = L * w[j]
-                    s1 += v
-                    s2 += v * v
-                j += 1
-            out_sum[p] += s1
-            out_sum2[p] += s2
-            out_n[p] += nsamp
-            out_vig[p] += vig
-            out_hit[p] += hitc
+        _render_chunk(p0, p1, centers, halfs, ids, nsamp, g, seed, pass_id, bk, bp, ba, bn,
+                      bg, runs, img_c, img_k, img_z, rear_z, cells, offs, half, cellmm,
+                      gridn, rmax, symmetric_rot, n2, S, out_sum, out_sum2, out_n, out_vig,
+                      out_hit)
 
 
 def _splat_receptors(centers: np.ndarray, halfs: np.ndarray, hits: np.ndarray,

@@ -20,7 +20,7 @@ def _grid_coord(x, lo, hi, n):
     return g
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def lf_query(ox, oy, oz, dx, dy, dz, lf_meta, lf_n, lf_data):
     """Radiance along a ray from the light field, or -1.0 if the ray misses its planes.
 

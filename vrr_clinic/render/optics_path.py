@@ -1,9 +1,11 @@
 """The camera's optics: one core system, packed forward and reversed for the render kernels.
 
 The render stage traces camera rays *backward*, from the film or retina out into the scene,
-and light from point emitters *forward*. Both go through the core's single sequential trace
-(:func:`vrr_clinic.optics.kernel.trace_ray`, called from the render's numba kernels, and
-:func:`~vrr_clinic.optics.kernel.trace_kernel` for batches from Python):
+and light from point emitters *forward*. Both go through the core's single sequential trace:
+chunk by chunk from the render's numba kernels with :func:`trace_chunk` (the core's
+vectorised block kernel :func:`vrr_clinic.optics.kernel.quadric_block` for runs of quadric
+surfaces, its per-ray :func:`~vrr_clinic.optics.kernel.trace_ray` for the rest), and
+:func:`~vrr_clinic.optics.kernel.trace_kernel` for batches from Python:
 
 * forward: ``system.pack(λ)`` of the camera system itself, ending with its film / retina
   (the image surface stops the rays and vignettes them outside its semi-diameter);
@@ -52,7 +54,8 @@ def no_record() -> np.ndarray:
 #: the core's per-ray trace (:data:`vrr_clinic.optics.kernel.trace_ray`, the same Python
 #: function) compiled for inlining into the render kernels: identical results, 15-35 % less
 #: call overhead per ray than calling the separately compiled dispatcher. NB: numba's cache
-#: does not notice edits of kernel.py here; delete render/__pycache__/*.nbi/*.nbc after them.
+#: does not notice edits of kernel.py in the render kernels (this inlined copy and the
+#: linked-in ``quadric_block``); delete render/__pycache__/*.nbi/*.nbc after them.
 _trace_ray = njit(inline="always", error_model="numpy")(K.trace_ray.py_func)
 
 
@@ -72,17 +75,68 @@ def trace_back_one(kinds, params, aux, n_med, grin, px, py, pz, dx, dy, dz, rec)
     return qx, qy, -qz, ex, ey, -ez, st
 
 
-@njit(cache=True)
-def trace_back_batch(kinds, params, aux, n_med, grin, px, py, pz, dx, dy, dz, st):
-    """:func:`trace_back_one` over struct-of-arrays buffers, in place; only rays with
-    ``st == ALIVE`` are traced."""
+@njit(cache=True, inline="always", error_model="numpy")
+def trace_chunk(kinds, params, aux, n_med, grin, runs, lo, hi, pos, dirs, opl, st):
+    """Trace rays [lo, hi) of chunk buffers in place through a packed system, run by run:
+    ``runs`` is an (R, 3) int64 array of surface ranges ``(a, b, fast)`` from
+    :func:`chunk_runs` (the core's :func:`vrr_clinic.optics.kernel.trace_runs`). Fast runs
+    (untilted conics, planes, ideal lenses in homogeneous media) go through the core's
+    surface-outer, vectorised block kernel
+    (:func:`vrr_clinic.optics.kernel.quadric_block`), the others (GRIN media, general sags
+    such as a measured cornea, decentred surfaces ...) through the core's per-ray trace,
+    ray by ray. Same results as the per-ray trace through the whole system (the core keeps
+    the two bit-identical).
+
+    ``pos``, ``dirs``: (3, N) in the *system's* frame (for the reversed system: camera-frame
+    z already mirrored); ``opl`` (N,) accumulates; ``st`` (N,) uint8: only ``ALIVE`` rays
+    are traced; a non-finite result becomes ``FAILED``."""
     rec = np.zeros((0, 3, 0))
-    for i in range(px.shape[0]):
-        if st[i] != ALIVE:
+    for r in range(runs.shape[0]):
+        a = runs[r, 0]
+        b = runs[r, 1]
+        if runs[r, 2] != 0:
+            K.quadric_block(kinds, params, n_med, a, b, lo, hi, pos, dirs, opl, st)
             continue
-        r = trace_back_one(kinds, params, aux, n_med, grin, px[i], py[i], pz[i], dx[i], dy[i],
-                           dz[i], rec)
-        px[i], py[i], pz[i], dx[i], dy[i], dz[i], st[i] = r
+        for i in range(lo, hi):
+            if st[i] != ALIVE:
+                continue
+            qx, qy, qz, ex, ey, ez, o, s = _trace_ray(kinds, params, aux, n_med, grin, a, b,
+                                                      pos[0, i], pos[1, i], pos[2, i],
+                                                      dirs[0, i], dirs[1, i], dirs[2, i],
+                                                      opl[i], rec, 0)
+            if not (math.isfinite(qx) and math.isfinite(qy) and math.isfinite(qz)
+                    and math.isfinite(ex) and math.isfinite(ey) and math.isfinite(ez)):
+                st[i] = FAILED
+                continue
+            pos[0, i] = qx
+            pos[1, i] = qy
+            pos[2, i] = qz
+            dirs[0, i] = ex
+            dirs[1, i] = ey
+            dirs[2, i] = ez
+            opl[i] = o
+            st[i] = s
+
+
+def chunk_runs(packed, start: int = 0, stop: int | None = None) -> np.ndarray:
+    """The (R, 3) int64 run table ``(a, b, fast)`` of surfaces [start, stop) of a packed
+    system (``system.pack(λ)``) for :func:`trace_chunk`: the core's
+    :func:`vrr_clinic.optics.kernel.trace_runs` (ends at the first image surface)."""
+    kinds, params, _, _, grin = packed
+    stop = kinds.shape[0] if stop is None else stop
+    runs = K.trace_runs(kinds, params, grin, start, stop) if stop > start else []
+    out = np.zeros((len(runs), 3), dtype=np.int64)
+    for r, (a, b, fast) in enumerate(runs):
+        out[r] = (a, b, 1 if fast else 0)
+    return out
+
+
+def quadric_flag(packed, start: int = 0, stop: int | None = None) -> bool:
+    """Whether surfaces [start, stop) of a packed system (``system.pack(λ)``) all take the
+    core's block kernel (:func:`vrr_clinic.optics.kernel.quadric_only`)."""
+    kinds, params, _, _, grin = packed
+    stop = kinds.shape[0] if stop is None else stop
+    return K.quadric_only(kinds, params, grin, start, stop)
 
 
 @njit(cache=True)
@@ -168,6 +222,11 @@ class OpticsPath:
     symmetric: bool
     wavelength_nm: float
     n_surfaces: int             # surfaces before the image surface
+    back_quadric: bool = False  # the whole reversed system takes the core's block kernel
+    fwd_quadric: bool = False   # the whole forward system (to the image) takes it
+    back_runs: np.ndarray | None = None      # trace_chunk run tables: reversed system,
+    fwd_runs: np.ndarray | None = None       # forward to the film / retina,
+    fwd_exit_runs: np.ndarray | None = None  # forward to just after the last surface
 
 
 def _general(surface):
@@ -246,4 +305,7 @@ def optics_path(system, wavelength_nm: float, general_sags: bool = False) -> Opt
         image_z_mm=float(zv[-1]), image_curvature=float(c_img), image_kk=float(kk_img),
         image_sd_mm=float(img.semi_diameter_mm), n_image=float(n[-1]), n_object=float(n[0]),
         rear_z_mm=float(zv[ns - 1]), rear_sd_mm=sd(ns - 1), front_z_mm=float(zv[0]),
-        front_sd_mm=sd(0), symmetric=bool(symmetric), wavelength_nm=wl, n_surfaces=ns)
+        front_sd_mm=sd(0), symmetric=bool(symmetric), wavelength_nm=wl, n_surfaces=ns,
+        back_quadric=quadric_flag(back), fwd_quadric=quadric_flag(fwd),
+        back_runs=chunk_runs(back), fwd_runs=chunk_runs(fwd, 0, ns + 1),
+        fwd_exit_runs=chunk_runs(fwd, 0, ns))

@@ -36,6 +36,19 @@ def key(seed, a, b):
 
 
 @njit(cache=True, inline="always")
+def key_prefix(seed, a):
+    """The part of :func:`key` that depends on (seed, a) only: hoist it out of a loop over b;
+    ``key_from(key_prefix(seed, a), b) == key(seed, a, b)``."""
+    return mix64(mix64(np.uint64(seed)) ^ np.uint64(a))
+
+
+@njit(cache=True, inline="always")
+def key_from(prefix, b):
+    """:func:`key` from its :func:`key_prefix`."""
+    return mix64(prefix ^ np.uint64(b))
+
+
+@njit(cache=True, inline="always")
 def uniform(k, dim):
     """Uniform [0, 1) number number ``dim`` of the stream with key ``k``."""
     z = mix64(k ^ (np.uint64(dim) * _GOLD))

@@ -30,6 +30,8 @@ from .lfkernel import lf_query
 from .textures import TextureTable, tex_lookup
 
 T_EPS = 1e-9
+#: depth of the BVH traversal stack
+BVH_STACK = 96
 PRIM_PLANE = 0
 PRIM_SPHERE = 1
 PRIM_TRI = 2
@@ -55,6 +57,17 @@ def _rotation(deg) -> np.ndarray:
     return rz @ ry @ rx
 
 
+#: limits of a scene file: magnitude of any number, of any coordinate (m), and triangles
+MAX_SCENE_NUMBER = 1e30
+MAX_SCENE_COORD_M = 1e7
+MAX_TRIANGLES = 2_000_000
+
+
+def _short(v) -> str:
+    r = repr(v)
+    return r if len(r) <= 60 else r[:57] + "..."
+
+
 def _num(d: dict, key: str, what: str, default=None, positive=False) -> float:
     if key not in d:
         if default is None:
@@ -62,12 +75,14 @@ def _num(d: dict, key: str, what: str, default=None, positive=False) -> float:
         return float(default)
     try:
         v = float(d[key])
-    except (TypeError, ValueError):
-        raise UserError(f"{what}: '{key}' must be a number, got {d[key]!r}") from None
+    except (TypeError, ValueError, OverflowError):
+        raise UserError(f"{what}: '{key}' must be a number, got {_short(d[key])}") from None
     if not math.isfinite(v) or (positive and v <= 0) or (not positive and v < 0
                                                            and key not in ("offset",)):
         raise UserError(f"{what}: '{key}' must be a {'positive' if positive else 'non-negative'}"
-                        f" finite number, got {d[key]!r}")
+                        f" finite number, got {_short(d[key])}")
+    if abs(v) > MAX_SCENE_NUMBER:
+        raise UserError(f"{what}: '{key}' = {v:g} is implausibly large")
     return v
 
 
@@ -78,10 +93,13 @@ def _vec(d: dict, key: str, n: int, what: str, default=None) -> np.ndarray:
         return np.asarray(default, dtype=np.float64)
     try:
         v = np.asarray(d[key], dtype=np.float64)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         raise UserError(f"{what}: '{key}' must be a list of {n} numbers") from None
     if v.shape != (n,) or not np.all(np.isfinite(v)):
-        raise UserError(f"{what}: '{key}' must be a list of {n} finite numbers, got {d[key]!r}")
+        raise UserError(f"{what}: '{key}' must be a list of {n} finite numbers, "
+                        f"got {_short(d[key])}")
+    if np.any(np.abs(v) > MAX_SCENE_COORD_M):
+        raise UserError(f"{what}: '{key}' has a value beyond {MAX_SCENE_COORD_M:g}")
     return v
 
 
@@ -216,7 +234,8 @@ def parse_scene(data: dict, base_dir: Path | None = None) -> Scene:
              "description"}
     unknown = set(data) - known
     if unknown:
-        raise UserError(f"scene: unknown section(s) {sorted(unknown)}; expected {sorted(known)}")
+        raise UserError(f"scene: unknown section(s) {_short(sorted(map(str, unknown)))}; "
+                        f"expected {sorted(known)}")
     sc = Scene()
     tex = sc.textures
     planes, ptex = [], []
@@ -239,7 +258,10 @@ def parse_scene(data: dict, base_dir: Path | None = None) -> Scene:
         if chart is not None:
             ptex.append(tex.add_image(chart[0], f"chart {spec}"))
         else:
-            ptex.append(tex.add_spec(spec, base_dir, checks=int(pl.get("checks", 8)),
+            checks = pl.get("checks", 8)
+            if isinstance(checks, bool) or not isinstance(checks, int) or not 1 <= checks <= 4096:
+                raise UserError(f"{what}: checks must be an integer 1..4096, got {_short(checks)}")
+            ptex.append(tex.add_spec(spec, base_dir, checks=checks,
                                      dark=_num(pl, "dark", what, default=0.0)))
     if planes:
         sc.planes = np.array(planes)
@@ -255,6 +277,8 @@ def parse_scene(data: dict, base_dir: Path | None = None) -> Scene:
     tris = []
     for k, m in enumerate(_list(data, "mesh")):
         tris.extend(_mesh_triangles(m, f"mesh {k + 1}", base_dir))
+        if len(tris) > MAX_TRIANGLES:
+            raise UserError(f"scene: more than {MAX_TRIANGLES:,} triangles")
     if tris:
         sc.tris = np.array(tris)
     disks, points = [], []
@@ -286,7 +310,7 @@ def parse_scene(data: dict, base_dir: Path | None = None) -> Scene:
             r = _num(e, "radius_m", what, positive=True) * 1000.0
             disks.append([*p, *(nrm / nn), r, _num(e, "radiance", what, default=1.0)])
         else:
-            raise UserError(f"{what}: type must be 'point' or 'disk', got {typ!r}")
+            raise UserError(f"{what}: type must be 'point' or 'disk', got {_short(typ)}")
     if disks:
         sc.disks = np.array(disks)
     if points:
@@ -352,6 +376,8 @@ def _mesh_triangles(m: dict, what: str, base_dir: Path | None) -> list:
         if not p.is_absolute() and base_dir is not None:
             p = base_dir / p
         verts, faces = read_obj(p)
+    elif not isinstance(m.get("vertices_m"), list) or not isinstance(m.get("faces"), list):
+        raise UserError(f"{what}: needs 'path' (OBJ) or 'vertices_m' and 'faces' lists")
     else:
         try:
             verts = np.asarray(m["vertices_m"], dtype=np.float64)
@@ -359,10 +385,14 @@ def _mesh_triangles(m: dict, what: str, base_dir: Path | None) -> list:
         except KeyError as exc:
             raise UserError(f"{what}: needs 'path' (OBJ) or 'vertices_m' and 'faces'"
                             f" (missing {exc})") from None
-        except (TypeError, ValueError):
+        except (TypeError, ValueError, OverflowError):
             raise UserError(f"{what}: vertices_m / faces are malformed") from None
     if verts.ndim != 2 or verts.shape[1] != 3 or faces.ndim != 2 or faces.shape[1] != 3:
         raise UserError(f"{what}: vertices must be N x 3 and faces M x 3")
+    if not np.isfinite(verts).all() or np.abs(verts).max(initial=0.0) > MAX_SCENE_COORD_M:
+        raise UserError(f"{what}: vertices must be finite and within {MAX_SCENE_COORD_M:g} m")
+    if len(faces) > MAX_TRIANGLES:
+        raise UserError(f"{what}: more than {MAX_TRIANGLES:,} triangles")
     if faces.size and (faces.min() < 0 or faces.max() >= len(verts)):
         raise UserError(f"{what}: a face index is out of range")
     scale = _num(m, "scale", what, default=1.0, positive=True)
@@ -389,13 +419,23 @@ def read_obj(path: Path) -> tuple[np.ndarray, np.ndarray]:
             if not parts:
                 continue
             if parts[0] == "v":
-                verts.append([float(x) for x in parts[1:4]])
+                v = [float(x) for x in parts[1:4]]
+                if len(v) != 3:
+                    raise ValueError("a vertex needs x y z")
+                verts.append(v)
             elif parts[0] == "f":
                 ids = [int(x.split("/")[0]) for x in parts[1:]]
+                if 0 in ids:
+                    raise ValueError("OBJ indices start at 1")
                 ids = [i - 1 if i > 0 else len(verts) + i for i in ids]
+                if any(not 0 <= i < len(verts) for i in ids):
+                    raise ValueError("face index out of range")
                 for j in range(1, len(ids) - 1):
                     faces.append([ids[0], ids[j], ids[j + 1]])
-    except ValueError:
+                if len(faces) > MAX_TRIANGLES:
+                    raise UserError(f"mesh file {path} has more than {MAX_TRIANGLES:,} "
+                                    "triangles")
+    except (ValueError, OverflowError):
         raise UserError(f"mesh file {path} is not a valid OBJ") from None
     if not verts or not faces:
         raise UserError(f"mesh file {path} has no triangles")
@@ -497,14 +537,14 @@ def _hit_disk(D, i, ox, oy, oz, dx, dy, dz):
 
 
 @njit(cache=True, inline="always")
-def _hit_prim(S, typ, i, ox, oy, oz, dx, dy, dz):
+def _hit_prim(P, SP, TR, DK, typ, i, ox, oy, oz, dx, dy, dz):
     if typ == 0:
-        return _hit_plane(S[0], i, ox, oy, oz, dx, dy, dz)
+        return _hit_plane(P, i, ox, oy, oz, dx, dy, dz)
     if typ == 1:
-        return _hit_sphere(S[2], i, ox, oy, oz, dx, dy, dz)
+        return _hit_sphere(SP, i, ox, oy, oz, dx, dy, dz)
     if typ == 2:
-        return _hit_tri(S[3], i, ox, oy, oz, dx, dy, dz)
-    return _hit_disk(S[4], i, ox, oy, oz, dx, dy, dz)
+        return _hit_tri(TR, i, ox, oy, oz, dx, dy, dz)
+    return _hit_disk(DK, i, ox, oy, oz, dx, dy, dz)
 
 
 @njit(cache=True, inline="always")
@@ -532,33 +572,38 @@ def _slab(bmin, bmax, k, ox, oy, oz, ix, iy, iz, tmax):
     return t0 <= t1
 
 
-@njit(cache=True)
-def closest_hit(S, ox, oy, oz, dx, dy, dz):
-    """Nearest primitive hit: (t, type, index); type -1 if nothing is hit."""
-    ptyp = S[5]
-    pidx = S[6]
+# The per-ray functions below take the scene's arrays unpacked (not the tuple ``S``):
+# indexing a tuple of arrays inside a ray loop makes numba reference-count every array on
+# every ray (~0.7 us per ray for a one-plane scene, 15x the shading itself). The loops
+# unpack ``S`` once with :func:`_unpack` and pass the arrays on.
+
+
+@njit(cache=True, inline="always")
+def _unpack(S):
+    return (S[0], S[1], S[2], S[3], S[4], S[5], S[6], S[7], S[8], S[9], S[10], S[11], S[12],
+            S[13][0] != 0, S[14], S[15], S[16], S[17][0], int(S[17][1]), S[18], S[19], S[20])
+
+
+@njit(cache=True, inline="always")
+def _closest_hit(P, SP, TR, DK, ptyp, pidx, bmin, bmax, left, right, start, count, use_bvh,
+                 ox, oy, oz, dx, dy, dz, stack):
+    """Nearest primitive hit: (t, type, index); type -1 if nothing is hit. ``stack``: an
+    int64 buffer of BVH_STACK entries for the BVH traversal."""
     best_t = 1e300
     best_typ = -1
     best_i = -1
     n = ptyp.shape[0]
-    if S[13][0] == 0:
+    if not use_bvh:
         for k in range(n):
-            t = _hit_prim(S, ptyp[k], pidx[k], ox, oy, oz, dx, dy, dz)
+            t = _hit_prim(P, SP, TR, DK, ptyp[k], pidx[k], ox, oy, oz, dx, dy, dz)
             if t > 0.0 and t < best_t:
                 best_t = t
                 best_typ = ptyp[k]
                 best_i = pidx[k]
         return best_t, best_typ, best_i
-    bmin = S[7]
-    bmax = S[8]
-    left = S[9]
-    right = S[10]
-    start = S[11]
-    count = S[12]
     ix = 1.0 / dx if dx != 0.0 else 1e300
     iy = 1.0 / dy if dy != 0.0 else 1e300
     iz = 1.0 / dz if dz != 0.0 else 1e300
-    stack = np.empty(96, dtype=np.int64)
     sp = 0
     stack[sp] = 0
     sp += 1
@@ -569,62 +614,197 @@ def closest_hit(S, ox, oy, oz, dx, dy, dz):
             continue
         if left[node] < 0:
             for k in range(start[node], start[node] + count[node]):
-                t = _hit_prim(S, ptyp[k], pidx[k], ox, oy, oz, dx, dy, dz)
+                t = _hit_prim(P, SP, TR, DK, ptyp[k], pidx[k], ox, oy, oz, dx, dy, dz)
                 if t > 0.0 and t < best_t:
                     best_t = t
                     best_typ = ptyp[k]
                     best_i = pidx[k]
         else:
-            if sp + 2 <= 96:
+            if sp + 2 <= BVH_STACK:
                 stack[sp] = left[node]
                 stack[sp + 1] = right[node]
                 sp += 2
     return best_t, best_typ, best_i
 
 
-@njit(cache=True)
-def shade_ray(S, ox, oy, oz, dx, dy, dz):
-    """Radiance (cd/m^2) along a world-space ray, and what it hit (HIT_*)."""
-    t, typ, i = closest_hit(S, ox, oy, oz, dx, dy, dz)
-    if typ == 0:
-        P = S[0]
-        qx = ox + t * dx - P[i, 0]
-        qy = oy + t * dy - P[i, 1]
-        qz = oz + t * dz - P[i, 2]
-        a = qx * P[i, 3] + qy * P[i, 4] + qz * P[i, 5]
-        b = qx * P[i, 6] + qy * P[i, 7] + qz * P[i, 8]
-        s = 0.5 * (a / P[i, 9] + 1.0)
-        tt = 0.5 * (b / P[i, 10] + 1.0)
-        return P[i, 11] * tex_lookup(S[1][i], s, tt, S[14], S[15], S[16]), 1
-    if typ == 1:
-        return S[2][i, 4], 1
-    if typ == 2:
-        return S[3][i, 9], 1
-    if typ == 3:
-        return S[4][i, 7], 1
-    L = lf_query(ox, oy, oz, dx, dy, dz, S[18], S[19], S[20])
+@njit(cache=True, inline="always")
+def _plane_radiance(P, ptex, i, t, ox, oy, oz, dx, dy, dz, tex_meta, tex_dark, tex_pix):
+    """Radiance of textured plane ``i`` where the ray meets it at distance ``t``."""
+    qx = ox + t * dx - P[i, 0]
+    qy = oy + t * dy - P[i, 1]
+    qz = oz + t * dz - P[i, 2]
+    a = qx * P[i, 3] + qy * P[i, 4] + qz * P[i, 5]
+    b = qx * P[i, 6] + qy * P[i, 7] + qz * P[i, 8]
+    s = 0.5 * (a / P[i, 9] + 1.0)
+    tt = 0.5 * (b / P[i, 10] + 1.0)
+    return P[i, 11] * tex_lookup(ptex[i], s, tt, tex_meta, tex_dark, tex_pix)
+
+
+@njit(cache=True, inline="always")
+def _background(env_L, env_tex, lf_meta, lf_n, lf_data, tex_meta, tex_dark, tex_pix,
+                ox, oy, oz, dx, dy, dz):
+    """Radiance of a ray that misses the geometry: the light field, else the environment."""
+    L = lf_query(ox, oy, oz, dx, dy, dz, lf_meta, lf_n, lf_data)
     if L >= 0.0:
         return L, 2
-    env = S[17]
-    tid = int(env[1])
-    if tid < 0:
-        return env[0], 0
+    if env_tex < 0:
+        return env_L, 0
     # equirectangular: centre of the map straight ahead, longitude to the viewer's right
     vx = -dx
     vz = -dz
     lon = np.arctan2(vx, vz)
     lat = np.arcsin(max(-1.0, min(1.0, dy)))
-    return env[0] * tex_lookup(tid, 0.5 + lon / (2 * np.pi), 0.5 + lat / np.pi,
-                               S[14], S[15], S[16]), 0
+    return env_L * tex_lookup(env_tex, 0.5 + lon / (2 * np.pi), 0.5 + lat / np.pi,
+                              tex_meta, tex_dark, tex_pix), 0
+
+
+@njit(cache=True, inline="always")
+def _shade(P, ptex, SP, TR, DK, ptyp, pidx, bmin, bmax, left, right, start, count, use_bvh,
+           tex_meta, tex_dark, tex_pix, env_L, env_tex, lf_meta, lf_n, lf_data,
+           ox, oy, oz, dx, dy, dz, stack):
+    """Radiance (cd/m^2) along a world-space ray, and what it hit (HIT_*)."""
+    t, typ, i = _closest_hit(P, SP, TR, DK, ptyp, pidx, bmin, bmax, left, right, start,
+                             count, use_bvh, ox, oy, oz, dx, dy, dz, stack)
+    if typ == 0:
+        return _plane_radiance(P, ptex, i, t, ox, oy, oz, dx, dy, dz, tex_meta, tex_dark,
+                               tex_pix), 1
+    if typ == 1:
+        return SP[i, 4], 1
+    if typ == 2:
+        return TR[i, 9], 1
+    if typ == 3:
+        return DK[i, 7], 1
+    return _background(env_L, env_tex, lf_meta, lf_n, lf_data, tex_meta, tex_dark, tex_pix,
+                       ox, oy, oz, dx, dy, dz)
+
+
+@njit(cache=True)
+def closest_hit(S, ox, oy, oz, dx, dy, dz):
+    """Nearest primitive hit: (t, type, index); type -1 if nothing is hit."""
+    (P, _, SP, TR, DK, ptyp, pidx, bmin, bmax, left, right, start, count, use_bvh,
+     _, _, _, _, _, _, _, _) = _unpack(S)
+    return _closest_hit(P, SP, TR, DK, ptyp, pidx, bmin, bmax, left, right, start, count,
+                        use_bvh, ox, oy, oz, dx, dy, dz, np.empty(BVH_STACK, dtype=np.int64))
+
+
+@njit(cache=True)
+def shade_ray(S, ox, oy, oz, dx, dy, dz):
+    """Radiance (cd/m^2) along a world-space ray, and what it hit (HIT_*)."""
+    (P, ptex, SP, TR, DK, ptyp, pidx, bmin, bmax, left, right, start, count, use_bvh,
+     tm, td, tp, env_L, env_tex, lfm, lfn, lfd) = _unpack(S)
+    return _shade(P, ptex, SP, TR, DK, ptyp, pidx, bmin, bmax, left, right, start, count,
+                  use_bvh, tm, td, tp, env_L, env_tex, lfm, lfn, lfd, ox, oy, oz, dx, dy, dz,
+                  np.empty(BVH_STACK, dtype=np.int64))
+
+
+@njit(cache=True, inline="always")
+def _prim_hits(kind, A, i, lo, hi, pos, dirs, zs, st, best_t, best_typ, best_i):
+    """Intersect primitive ``i`` of kind ``kind`` (its table ``A``) with every alive ray of
+    the chunk, keeping the nearest hit per ray (primitive-outer: the arrays stay put
+    while the rays stream through)."""
+    for j in range(lo, hi):
+        if st[j] != 0:
+            continue
+        ox = pos[0, j]
+        oy = pos[1, j]
+        oz = zs * pos[2, j]
+        dx = dirs[0, j]
+        dy = dirs[1, j]
+        dz = zs * dirs[2, j]
+        if kind == 0:
+            t = _hit_plane(A, i, ox, oy, oz, dx, dy, dz)
+        elif kind == 1:
+            t = _hit_sphere(A, i, ox, oy, oz, dx, dy, dz)
+        elif kind == 2:
+            t = _hit_tri(A, i, ox, oy, oz, dx, dy, dz)
+        else:
+            t = _hit_disk(A, i, ox, oy, oz, dx, dy, dz)
+        q = j - lo
+        if t > 0.0 and t < best_t[q]:
+            best_t[q] = t
+            best_typ[q] = kind
+            best_i[q] = i
+
+
+@njit(cache=True)
+def shade_chunk(S, lo, hi, pos, dirs, st, flip_z, L_out, hit_out):
+    """Shade rays [lo, hi) of (3, N) chunk buffers whose status ``st`` is ALIVE (0) into
+    ``L_out`` (radiance, cd/m^2) and ``hit_out`` (HIT_*); rays not alive get 0, 0.
+    ``flip_z``: the buffers hold z mirrored (the reversed system's frame of the camera
+    tracer). One call per chunk: the scene is unpacked once; small scenes are intersected
+    primitive by primitive over the whole chunk, BVH scenes ray by ray. Same results as
+    :func:`shade_ray` on each ray."""
+    (P, ptex, SP, TR, DK, ptyp, pidx, bmin, bmax, left, right, start, count, use_bvh,
+     tm, td, tp, env_L, env_tex, lfm, lfn, lfd) = _unpack(S)
+    zs = -1.0 if flip_z else 1.0
+    m = hi - lo
+    best_t = np.full(m, 1e300)
+    best_typ = np.full(m, -1, dtype=np.int64)
+    best_i = np.full(m, -1, dtype=np.int64)
+    if not use_bvh:
+        # the same order of tests as _closest_hit (first nearest hit wins ties)
+        for k in range(ptyp.shape[0]):
+            kind = ptyp[k]
+            if kind == 0:
+                _prim_hits(0, P, pidx[k], lo, hi, pos, dirs, zs, st, best_t, best_typ, best_i)
+            elif kind == 1:
+                _prim_hits(1, SP, pidx[k], lo, hi, pos, dirs, zs, st, best_t, best_typ,
+                           best_i)
+            elif kind == 2:
+                _prim_hits(2, TR, pidx[k], lo, hi, pos, dirs, zs, st, best_t, best_typ,
+                           best_i)
+            else:
+                _prim_hits(3, DK, pidx[k], lo, hi, pos, dirs, zs, st, best_t, best_typ,
+                           best_i)
+    else:
+        stack = np.empty(BVH_STACK, dtype=np.int64)
+        for j in range(lo, hi):
+            if st[j] != 0:
+                continue
+            t, typ, i = _closest_hit(P, SP, TR, DK, ptyp, pidx, bmin, bmax, left, right,
+                                     start, count, True, pos[0, j], pos[1, j],
+                                     zs * pos[2, j], dirs[0, j], dirs[1, j],
+                                     zs * dirs[2, j], stack)
+            best_t[j - lo] = t
+            best_typ[j - lo] = typ
+            best_i[j - lo] = i
+    for j in range(lo, hi):
+        q = j - lo
+        typ = best_typ[q]
+        if st[j] != 0:
+            L_out[j] = 0.0
+            hit_out[j] = 0
+        elif typ == 0:
+            i = best_i[q]
+            t = best_t[q]
+            L_out[j] = _plane_radiance(P, ptex, i, t, pos[0, j], pos[1, j], zs * pos[2, j],
+                                       dirs[0, j], dirs[1, j], zs * dirs[2, j], tm, td, tp)
+            hit_out[j] = 1
+        elif typ > 0:
+            i = best_i[q]
+            if typ == 1:
+                L_out[j] = SP[i, 4]
+            elif typ == 2:
+                L_out[j] = TR[i, 9]
+            else:
+                L_out[j] = DK[i, 7]
+            hit_out[j] = 1
+        else:
+            L, h = _background(env_L, env_tex, lfm, lfn, lfd, tm, td, tp, pos[0, j],
+                               pos[1, j], zs * pos[2, j], dirs[0, j], dirs[1, j],
+                               zs * dirs[2, j])
+            L_out[j] = L
+            hit_out[j] = h
 
 
 @njit(cache=True, parallel=True)
 def _shade_batch(S, o, d, out, hit):
     n = o.shape[1]
-    for k in prange(n):
-        L, h = shade_ray(S, o[0, k], o[1, k], o[2, k], d[0, k], d[1, k], d[2, k])
-        out[k] = L
-        hit[k] = h
+    blk = 1024
+    st = np.zeros(n, np.uint8)
+    for b in prange((n + blk - 1) // blk):
+        lo = b * blk
+        shade_chunk(S, lo, min(n, lo + blk), o, d, st, False, out, hit)
 
 
 def radiance(scene: Scene, origins_mm: np.ndarray, dirs: np.ndarray):
