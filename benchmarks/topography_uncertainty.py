@@ -1,13 +1,17 @@
 """Calibration and speed of the topography uncertainty (issue 6).
 
     python benchmarks/topography_uncertainty.py [--eyes 50] [--parts coverage,spread,sharp,quality]
-        [--meridians 256] [--quality standard] [--out /tmp/topo_unc.json]
+        [--meridians 256] [--quality standard] [--out /tmp/topo_unc.json] [--seed 0]
+        [--spread-modes noise,known,exam] [--spread-eyes 1,2,0] [--repeats 8]
 
 * coverage: N synthetic corneas of all kinds (normal, toric, keratoconic, post-LASIK,
   irregular) with random decentration, tilt, working-distance offset and camera-scale error
   drawn from the prior, edge noise 0.15-0.35 px; fraction of 95 % intervals holding the truth
   (K1, K2, K2 axis where cyl >= 0.5 D, elevation at 40 points per eye); run time, ESS.
-* spread: reported SD of K2 vs the spread of the estimate over repeated noise draws.
+* spread: reported SD of K2 vs the spread of the estimate over repeated noise draws (and,
+  ``--spread-modes``, with the nuisances known, or re-drawn each repeat like a new exam).
+* ``--seed``: the coverage eye set (0 = the set the interval rule was developed on; any other
+  seed is a fresh, held-out set).
 * sharp: narrower intervals for a sharper image (0.1 vs 0.3 px); wider where the cornea is
   half hidden (upper lid).
 * quality: interval accuracy against run time for the fast / standard / high presets.
@@ -22,13 +26,13 @@ import time
 import numpy as np
 
 
-def part_coverage(dev, n_eyes, meridians, quality, seed=0):
+def part_coverage(dev, n_eyes, meridians, quality, seed=0, knots_mm=(1.2, 0.5)):
     from vrr_clinic.topography.uncertainty_study import study_eye, synthetic_eye
 
     rows = []
     for i in range(n_eyes):
         eye = synthetic_eye(i, seed=seed)
-        o = study_eye(eye, dev, quality=quality, seed=i, n_meridians=meridians)
+        o = study_eye(eye, dev, quality=quality, seed=i, n_meridians=meridians, knots_mm=knots_mm)
         res = o.pop("result")
         # the three interval constructions (percentile, reflected, their union = reported)
         est = res["simk_estimate"]
@@ -48,6 +52,7 @@ def part_coverage(dev, n_eyes, meridians, quality, seed=0):
     el = np.concatenate([r["elev_in"] for r in rows])
     t = np.array([r["seconds_uncertainty"] for r in rows])
     summary = {"eyes": n_eyes, "quality": quality, "meridians": meridians,
+               "knots_mm": list(knots_mm),
                "coverage_k1": float(k1), "coverage_k2": float(k2),
                "coverage_axis": float(np.mean(ax)) if ax else None, "n_axis": len(ax),
                "coverage_elevation": float(np.mean(el)), "n_elevation": int(el.size),
@@ -69,28 +74,57 @@ def part_coverage(dev, n_eyes, meridians, quality, seed=0):
     return summary, rows
 
 
-def part_spread(dev, meridians, quality, repeats=8):
+def part_spread(dev, meridians, quality, repeats=8, eyes=(1, 2, 0), modes=("noise",),
+                knots_mm=(1.2, 0.5)):
+    """Reported K2 SD against the spread of the K2 estimate over repeated measurements.
+
+    ``modes``: "noise" -- new edge noise each repeat, the eye's nuisances (working-distance
+    offset, camera scale) fixed, standard priors (the posterior SD then also carries the
+    nuisance priors, which this spread cannot see); "known" -- the same data, but the posterior
+    told the nuisances (priors 1e-6 of the standard SD, centred on the truth by re-drawing
+    the eye with zero offsets), so SD and spread measure the same thing; "exam" -- each
+    repeat a new exam: new edge noise *and* new nuisances from their prior (what the standard
+    posterior SD describes)."""
+    from dataclasses import replace
+
+    from vrr_clinic.topography.uncertainty_model import NuisancePrior
     from vrr_clinic.topography.uncertainty_study import study_eye, synthetic_eye
 
+    std = NuisancePrior()
     out = []
-    for i in (1, 2, 0):  # toric, keratoconic, normal
-        eye = synthetic_eye(i, seed=0)
-        est, sd = [], []
-        for r in range(repeats):
-            o = study_eye(eye, dev, quality=quality, seed=r, n_meridians=meridians,
-                          noise_seed=100 + r, n_elev=5)
-            est.append(o["result"]["simk_estimate"]["k2_D"])
-            sd.append(o["k2_sd"])
-        spread = float(np.std(est, ddof=1))
-        truth = o["truth_k2_D"]
-        bias = float(np.mean(est) - truth)
-        rmse = float(np.sqrt(np.mean((np.asarray(est) - truth) ** 2)))
-        out.append({"kind": eye.kind, "repeats": repeats, "spread_k2_D": spread,
-                    "bias_k2_D": bias, "rmse_k2_D": rmse,
-                    "reported_sd_k2_D": float(np.mean(sd)),
-                    "ratio": float(np.mean(sd) / spread),
-                    "ratio_to_rmse": float(np.mean(sd) / rmse)})
-        print(out[-1], flush=True)
+    for mode in modes:
+        for i in eyes:  # default: toric, keratoconic, normal
+            eye = synthetic_eye(i, seed=0)
+            kw = {}
+            if mode == "known":
+                eye = replace(eye, d_wd_mm=0.0, camera_scale=0.0)
+                kw["prior"] = NuisancePrior(
+                    working_distance_sd_mm=1e-6 * std.working_distance_sd_mm,
+                    camera_scale_sd=1e-6 * std.camera_scale_sd)
+            est, sd, t = [], [], []
+            for r in range(repeats):
+                e_r = eye
+                if mode == "exam":
+                    g = np.random.default_rng(np.random.SeedSequence([i, r, 909]))
+                    e_r = replace(eye, d_wd_mm=float(g.normal(0, std.working_distance_sd_mm)),
+                                  camera_scale=float(g.normal(0, std.camera_scale_sd)))
+                o = study_eye(e_r, dev, quality=quality, seed=r, n_meridians=meridians,
+                              noise_seed=100 + r, n_elev=5, knots_mm=knots_mm, **kw)
+                est.append(o["result"]["simk_estimate"]["k2_D"])
+                sd.append(o["k2_sd"])
+                t.append(o["seconds_uncertainty"])
+            spread = float(np.std(est, ddof=1))
+            truth = o["truth_k2_D"]
+            bias = float(np.mean(est) - truth)
+            rmse = float(np.sqrt(np.mean((np.asarray(est) - truth) ** 2)))
+            out.append({"mode": mode, "kind": eye.kind, "eye": i, "repeats": repeats,
+                        "knots_mm": list(knots_mm),
+                        "spread_k2_D": spread, "bias_k2_D": bias, "rmse_k2_D": rmse,
+                        "reported_sd_k2_D": float(np.mean(sd)),
+                        "ratio": float(np.mean(sd) / spread),
+                        "ratio_to_rmse": float(np.mean(sd) / rmse),
+                        "seconds_median": float(np.median(t))})
+            print(out[-1], flush=True)
     return out
 
 
@@ -198,15 +232,28 @@ def main(argv=None):
     ap.add_argument("--quality", default="standard")
     ap.add_argument("--parts", default="coverage,spread,sharp,quality")
     ap.add_argument("--out", default="/tmp/topo_unc.json")
+    ap.add_argument("--seed", type=int, default=0,
+                    help="eye-set seed of the coverage part (0 = the development set)")
+    ap.add_argument("--spread-modes", default="noise",
+                    help="comma list of noise, known, exam (see part_spread)")
+    ap.add_argument("--spread-eyes", default="1,2,0")
+    ap.add_argument("--repeats", type=int, default=8)
+    ap.add_argument("--knots", default="1.2,0.5",
+                    help="reconstruction knots of the coverage and spread parts (CLI default)")
     a = ap.parse_args(argv)
     dev = load_device("default")
+    knots = tuple(float(v) for v in a.knots.split(","))
     out = {"machine": "2-core shared x86_64", "started": time.strftime("%H:%M:%S")}
     parts = a.parts.split(",")
     if "coverage" in parts:
-        out["coverage"], out["coverage_rows"] = part_coverage(dev, a.eyes, a.meridians, a.quality)
+        out["coverage"], out["coverage_rows"] = part_coverage(dev, a.eyes, a.meridians, a.quality,
+                                                              seed=a.seed, knots_mm=knots)
+        out["coverage"]["seed"] = a.seed
         print(json.dumps(out["coverage"], indent=1), flush=True)
     if "spread" in parts:
-        out["spread"] = part_spread(dev, a.meridians, a.quality)
+        out["spread"] = part_spread(dev, a.meridians, a.quality, repeats=a.repeats,
+                                    eyes=tuple(int(v) for v in a.spread_eyes.split(",")),
+                                    modes=tuple(a.spread_modes.split(",")), knots_mm=knots)
     if "sharp" in parts:
         out["sharp"] = part_sharp(dev, a.meridians, a.quality)
     if "quality" in parts:

@@ -162,6 +162,21 @@ def test_conditional_draws_have_the_gaussian_posterior_moments():
     np.testing.assert_allclose(np.cov(C.T), cov, atol=0.05 * np.max(np.abs(cov)))
 
 
+def test_posterior_is_centred_on_the_reconstruction_and_its_fitted_base(toric):
+    from vrr_clinic.topography.reconstruct_bench import elevation_rms_um
+
+    truth, e, rec, M = toric
+    # the prior mean is the reconstruction's fitted toric base (its astigmatism: ~0.26 mm of
+    # sag at the grid corners), not zero
+    np.testing.assert_array_equal(M.prior_mean, rec.surface.meta["prior_coeffs"])
+    assert np.max(np.abs(M.prior_mean)) > 0.05
+    c = M.conditional_mean([M.info["log10_lambda_opt"]], [[0.0, 0.0]])[0]
+    s = M.surface_from(c)
+    assert elevation_rms_um(s, rec.surface, n=41) < 0.03  # um, vs 0.05 um error to the truth
+    assert elevation_rms_um(s, truth, n=41) < 0.1
+    assert simk(s)["k2_D"] == pytest.approx(simk(rec.surface)["k2_D"], abs=0.005)
+
+
 def test_batched_simk_matches_the_scalar_function(toric):
     truth, e, rec, M = toric
     lam = M.info["log10_lambda_opt"]

@@ -31,18 +31,20 @@ def _result_keys(summary: dict, fit_rms_um: float, rings: int, seconds: float, *
 
 
 def analyze_image(image, device=None, *, knots_mm=(1.2, 0.5), method: str = "spline",
-                  n_meridians: int = 256, z_apex_mm: float = 0.0) -> tuple[dict, object, object]:
+                  n_meridians: int = 256, z_apex_mm: float = 0.0,
+                  base: str = "auto") -> tuple[dict, object, object]:
     """Detection -> reconstruction -> indices for one Placido image.
 
     Returns (result dict, surface, detection); :func:`analyze_image_full` also keeps the
     device, the edges and the reconstruction (what the uncertainty stage needs)."""
     a = analyze_image_full(image, device, knots_mm=knots_mm, method=method,
-                           n_meridians=n_meridians, z_apex_mm=z_apex_mm)
+                           n_meridians=n_meridians, z_apex_mm=z_apex_mm, base=base)
     return a["out"], a["rec"].surface, a["det"]
 
 
 def analyze_image_full(image, device=None, *, knots_mm=(1.2, 0.5), method: str = "spline",
-                       n_meridians: int = 256, z_apex_mm: float = 0.0) -> dict:
+                       n_meridians: int = 256, z_apex_mm: float = 0.0,
+                       base: str = "auto") -> dict:
     """As :func:`analyze_image`; returns a dict with ``out``, ``rec``, ``det``, ``dev``,
     ``edges``."""
     import time
@@ -73,7 +75,7 @@ def analyze_image_full(image, device=None, *, knots_mm=(1.2, 0.5), method: str =
 
         rec = reconstruct_arcstep(dev, edges, n_meridians=n_meridians)
     else:
-        rec = reconstruct(dev, edges, knots_mm=tuple(knots_mm), z_apex_mm=z_apex_mm)
+        rec = reconstruct(dev, edges, knots_mm=tuple(knots_mm), z_apex_mm=z_apex_mm, base=base)
     summary = summarize(rec.surface)
     out = _result_keys(summary, rec.info.get("fit_rms_um"), det.rings_detected,
                        time.perf_counter() - t0, method=method,
@@ -114,6 +116,9 @@ def register_analysis(topo: typer.Typer) -> None:
             "--knots", help="Knot spacings coarse->fine (mm): the quality knob.")] = "1.2,0.5",
         method: Annotated[str, typer.Option(
             "--method", help="spline | arcstep (baseline).")] = "spline",
+        base: Annotated[str, typer.Option(
+            "--base", help="Base surface the spline is regularised against: auto (toric, or "
+            "biconic if the BIC prefers it) | toric | biconic | conic.")] = "auto",
         apex_offset_um: Annotated[float, typer.Option(
             "--apex-offset-um", help="Measured axial offset of the corneal vertex from the "
             "device's working plane (um, + into the eye); Placido data cannot see it.")] = 0.0,
@@ -137,8 +142,10 @@ def register_analysis(topo: typer.Typer) -> None:
             raise UserError("--apex-offset-um must be within +-500 um")
         if uncertainty and method != "spline":
             raise UserError("--uncertainty needs --method spline")
+        if base not in ("auto", "toric", "biconic", "conic"):
+            raise UserError("--base must be auto, toric, biconic or conic")
         a = analyze_image_full(image, device, knots_mm=_parse_knots(knots), method=method,
-                               z_apex_mm=apex_offset_um * 1e-3)
+                               z_apex_mm=apex_offset_um * 1e-3, base=base)
         out, surf = a["out"], a["rec"].surface
         unc = None
         if uncertainty:
@@ -228,6 +235,8 @@ def register_bench(bench: typer.Typer) -> None:
         repeat: Annotated[int, typer.Option("--repeat", help="Timed runs (median).")] = 3,
         images: Annotated[bool, typer.Option("--images", help="Also time the full analyze "
                                              "pipeline on rendered 1024 x 1024 images.")] = False,
+        ratio: Annotated[bool, typer.Option("--ratio", help="Also the spline / arc-step error "
+                                            "ratio against edge noise.")] = False,
         as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
     ) -> None:
         """Reconstruction accuracy vs run time on synthetic corneas (issue 5 table)."""
@@ -236,10 +245,12 @@ def register_bench(bench: typer.Typer) -> None:
 
         from vrr_clinic.cliutil import emit
 
-        from .reconstruct_bench import run_images, run_points
+        from .reconstruct_bench import run_images, run_points, run_ratio
 
         with contextlib.redirect_stdout(sys.stderr):  # per-row progress to stderr
             res = {"noise_px": noise, "points": run_points(noise, repeat, 1)}
+            if ratio:
+                res["ratio"] = run_ratio()
             if images:
                 res["images"] = run_images(repeat)
         emit(res, as_json, title="vrr bench reconstruct")

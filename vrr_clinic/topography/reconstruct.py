@@ -10,12 +10,16 @@ Method (Halstead, Barsky, Klein & Mandell, SIGGRAPH 1996), in the device frame o
    circle -- no meridional assumption, so skew rays are handled (Klein 1997);
 4. the law of reflection then gives the *measured* normal at P: the bisector of the
    reversed camera ray and the unit vector from P to Q, i.e. measured slopes (z_x, z_y);
-5. a uniform tensor-product cubic B-spline residual over a base conic is fitted to those
+5. level 0: a base surface -- sphere, conic, toric, then (if the BIC prefers it) a biconic
+   with two asphericities (:mod:`~vrr_clinic.topography.reconstruct_base`) -- is fitted to
+   those slopes, iterated with steps 2-4;
+6. a uniform tensor-product cubic B-spline over the base's mean conic is fitted to the
    slopes (plus z(0, 0) = 0, the apex on the working plane) by penalised least squares; the
-   penalty is the discrete thin-plate energy, its weight chosen by generalised
-   cross-validation (GCV) at each level;
-6. steps 2-5 repeat until the points and the surface stop moving (max change < ``tol_mm``),
-   coarse to fine: base conic, then knot spacings ``knots_mm`` (e.g. 1.2 -> 0.6 mm).
+   penalty is the discrete thin-plate energy of the coefficients' departure from the base
+   surface (its B-spline projection c_b), i.e. the spline is a residual over the fitted
+   biconic; its weight chosen by generalised cross-validation (GCV) at each level;
+7. steps 2-4 and 6 repeat until the points and the surface stop moving (max change <
+   ``tol_mm``), coarse to fine over the knot spacings ``knots_mm`` (e.g. 1.2 -> 0.5 mm).
 
 Robustness: points whose slope residual exceeds ``reject_sigma`` robust standard deviations
 (MAD) are dropped (wrong ring numbers, lashes).
@@ -34,6 +38,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.sparse as sp
 
+from .reconstruct_base import BiconicBase, fit_base_biconic, project_base
 from .reconstruct_bspline import (
     CholeskyGCV,
     GCVSystem,
@@ -156,49 +161,36 @@ def measured_slopes(P, d, n, ring_r, ring_z):
 
 
 # --------------------------------------------------------------------------------------------
-# base conic from slopes
-# --------------------------------------------------------------------------------------------
-def _fit_base_conic(x, y, sx, sy, ux, uy, w, R0, Q0, fit_q=True):
-    from scipy.optimize import least_squares
-
-    r2 = x * x + y * y
-    sw = np.sqrt(w)
-    target = ux * sx + uy * sy
-
-    def res(p):
-        R, Q = (p[0], p[1]) if fit_q else (p[0], Q0)
-        d = conic_dsag_dr2(r2, R, Q)
-        return sw * (2 * (ux * x + uy * y) * d - target)
-
-    p0 = [R0, Q0] if fit_q else [R0]
-    out = least_squares(res, p0, method="trf", x_scale=[1.0, 0.1][:len(p0)])
-    return (float(out.x[0]), float(out.x[1]) if fit_q else Q0)
-
-
-# --------------------------------------------------------------------------------------------
 # the reconstruction
 # --------------------------------------------------------------------------------------------
 def reconstruct(device, edges: EdgeData, *, knots_mm: tuple[float, ...] = (1.2, 0.5),
                 max_iter: int = 12, tol_mm: float = 2e-6, lam: float | None = None,
                 reject_sigma: float = 5.0, r_start_mm: float | None = None,
                 zone_sectors: int = 64, debug: bool = False,
-                z_apex_mm: float = 0.0, penalty_order: int = 2) -> Reconstruction:
+                z_apex_mm: float = 0.0, penalty_order: int = 2,
+                base: str = "auto") -> Reconstruction:
     """Fit the corneal surface (base conic + B-spline residual) to detected ring edges.
 
     ``knots_mm``: knot spacings coarse -> fine (the quality knob). ``lam``: fixed penalty
     weight (default: GCV at each level). ``z_apex_mm``: axial position of the corneal vertex
     relative to the working plane (not observable from the reflections; default 0).
-    ``penalty_order``: 2 (thin plate) or 3.
+    ``penalty_order``: 2 (thin plate) or 3. ``base``: the surface the spline residual is
+    regularised against (fitted to the slopes first, see
+    :mod:`~vrr_clinic.topography.reconstruct_base`): "auto" (default: toric -- curvature
+    tensor and one Q -- or the full biconic with two asphericities if the BIC prefers it),
+    "toric", "biconic", or "conic" (rotationally symmetric, the original method).
     """
+    if base not in ("auto", "biconic", "toric", "conic"):
+        raise ValueError("base must be 'auto', 'biconic', 'toric' or 'conic'")
     with single_blas_thread():
         return _reconstruct(device, edges, knots_mm=knots_mm, max_iter=max_iter, tol_mm=tol_mm,
                             lam=lam, reject_sigma=reject_sigma, r_start_mm=r_start_mm,
                             zone_sectors=zone_sectors, debug=debug, z_apex_mm=z_apex_mm,
-                            penalty_order=penalty_order)
+                            penalty_order=penalty_order, base=base)
 
 
 def _reconstruct(device, edges, *, knots_mm, max_iter, tol_mm, lam, reject_sigma, r_start_mm,
-                 zone_sectors, debug, z_apex_mm, penalty_order) -> Reconstruction:
+                 zone_sectors, debug, z_apex_mm, penalty_order, base) -> Reconstruction:
     from .device import pixel_to_ray
 
     t0 = time.perf_counter()
@@ -221,21 +213,46 @@ def _reconstruct(device, edges, *, knots_mm, max_iter, tol_mm, lam, reject_sigma
     Q = 0.0
     history = []
 
-    # ---- level 0: base conic (sphere first, then conic), iterated with the intersections
-    surf = SplineHeight(R, Q, -1.0, -1.0, 1.0, np.zeros((4, 4)))
-    for it in range(12):
-        P, ok = intersect_rays(surf, o, d)
-        z, gx, gy = sag_grad(surf, P[0], P[1])
-        sx, sy, _, ux, uy = measured_slopes(P, d, unit_normal(gx, gy), ring_r, ring_z)
-        good = ok & keep & np.isfinite(sx) & np.isfinite(sy) & np.isfinite(ux)
-        Rn, Qn = _fit_base_conic(P[0][good], P[1][good], sx[good], sy[good], ux[good],
-                                 uy[good], w_all[good], R, Q, fit_q=it > 0)
-        dR = abs(Rn - R) + abs(Qn - Q)
-        R, Q = Rn, Qn
-        surf = SplineHeight(R, Q, -1.0, -1.0, 1.0, np.zeros((4, 4)))
-        if dR < 1e-7:
-            break
-    history.append({"level": "conic", "iterations": it + 1, "R_mm": R, "Q": Q})
+    # ---- level 0: base surface, iterated with the intersections: sphere, conic, toric
+    # (curvature tensor + one Q), then (base "auto"/"biconic") the generalised biconic, kept
+    # under "auto" only if the Bayesian information criterion prefers its 2 extra parameters
+    def iterate(bs, free, t_prev, max_it):
+        for it in range(max_it):
+            P, ok = intersect_rays(bs, o, d, t0=t_prev)
+            t_prev = (P[2] - o[2]) / d[2]
+            z, gx, gy = sag_grad(bs, P[0], P[1])
+            sx, sy, _, ux, uy = measured_slopes(P, d, unit_normal(gx, gy), ring_r, ring_z)
+            good = ok & keep & np.isfinite(sx) & np.isfinite(sy) & np.isfinite(ux)
+            bn, wrss = fit_base_biconic(P[0][good], P[1][good], sx[good], sy[good], ux[good],
+                                        uy[good], w_all[good], bs, free=free)
+            dp = float(np.max(np.abs(bn.p - bs.p)) * 7.8)  # ~ relative change
+            bs = bn
+            if dp < 1e-7 and it > 0:
+                break
+        return {"base": bs, "P": P, "ok": ok, "t": t_prev, "wrss": wrss,
+                "n": int(good.sum()), "iterations": it + 1, "free": free}
+
+    st = iterate(BiconicBase.conic(R, Q), "sphere", None, 1)
+    st = iterate(st["base"], "conic", st["t"], 2 if base != "conic" else 12)
+    its = 1 + st["iterations"]
+    if base != "conic":
+        st = iterate(st["base"], "toric", st["t"], 12)
+        its += st["iterations"]
+    bic = None
+    if base in ("auto", "biconic"):
+        cand = iterate(st["base"], "biconic", st["t"], 12)
+        its += cand["iterations"]
+        nb = cand["n"]
+        bic = float(nb * np.log(st["wrss"] / max(cand["wrss"], 1e-300)) - 2 * np.log(nb))
+        if base == "biconic" or bic > 0:
+            st = cand
+    bs, P, ok = st["base"], st["P"], st["ok"]
+    R, Q = bs.mean_conic()
+    base_info = {"fitted": st["free"], **bs.describe()}
+    if bic is not None:
+        base_info["bic_gain_biconic"] = bic
+    history.append({"level": "base", "iterations": its, "R_mm": R, "Q": Q, **base_info})
+    surf = bs
 
     # ---- spline levels
     rho = np.hypot(P[0], P[1])
@@ -247,6 +264,9 @@ def _reconstruct(device, edges, *, knots_mm, max_iter, tol_mm, lam, reject_sigma
         Pen = difference_penalty(n, n, penalty_order)
         a0 = tensor_design(np.array([0.0]), np.array([0.0]), x0, x0, h, n, n)
         band = 3 * n + 3
+        # prior mean of the coefficients: the base surface's departure from the conic
+        c_b = project_base(bs, R, Q, x0, h, n, float(np.max(rho[ok]))).ravel() \
+            if base != "conic" else np.zeros(n * n)
         final = h == knots_mm[-1]
         tol_level = tol_mm if final else 10 * tol_mm
         lam_level = lam
@@ -263,12 +283,13 @@ def _reconstruct(device, edges, *, knots_mm, max_iter, tol_mm, lam, reject_sigma
             b = uxg * (sx[good] - 2 * xg * dr2) + uyg * (sy[good] - 2 * yg * dr2)
             A = (sp.diags(uxg) @ tensor_design(xg, yg, x0, x0, h, n, n, 1, 0)
                  + sp.diags(uyg) @ tensor_design(xg, yg, x0, x0, h, n, n, 0, 1)).tocsr()
+            b = b - A @ c_b  # fit the departure from the base: c = c_b + delta
             w = w_all[good]
             Aw = sp.diags(w) @ A
             w0 = 1e4 * w.mean()
             G = (A.T @ Aw).tocsr() + w0 * (a0.T @ a0)  # z(0,0) = z_apex (the working plane)
-            Atb = np.asarray(Aw.T @ b).ravel() + w0 * z_apex_mm * np.asarray(
-                a0.todense()).ravel()
+            Atb = np.asarray(Aw.T @ b).ravel() + w0 * (z_apex_mm - float((a0 @ c_b)[0])) * \
+                np.asarray(a0.todense()).ravel()
             btb = float(np.sum(w * b * b))
             need_gcv = lam_level is None or (it == 0 and lam is None)
             if need_gcv and n * n <= 300:  # exact GCV by simultaneous diagonalisation
@@ -277,8 +298,8 @@ def _reconstruct(device, edges, *, knots_mm, max_iter, tol_mm, lam, reject_sigma
                 sysg = CholeskyGCV(G, Pen, Atb, btb, b.size, band)
             if need_gcv:
                 lam_level, rss, edf = sysg.best_lambda()
-            c = sysg.solve(lam_level)
-            new = SplineHeight(R, Q, x0, x0, h, c.reshape(n, n))
+            c = sysg.solve(lam_level) + c_b
+            new = SplineHeight(R, Q, x0, x0, h, c.reshape(n, n), meta={"prior_coeffs": c_b})
             # robust rejection (re-decided every iteration) on slope residuals of all points
             zf, gxf, gyf = sag_grad(new, P[0], P[1])
             resid = np.abs(ux * (gxf - sx) + uy * (gyf - sy))
@@ -325,6 +346,7 @@ def _reconstruct(device, edges, *, knots_mm, max_iter, tol_mm, lam, reject_sigma
         "fit_rms_um": fit_um,
         "base_radius_mm": R,
         "base_Q": Q,
+        "base": {"kind": base, **base_info},
         "max_rho_mm": float(np.max(rho)),
         "seconds": time.perf_counter() - t0,
     }

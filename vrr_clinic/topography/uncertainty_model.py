@@ -19,8 +19,9 @@ geometry:
 * noise: independent Gaussian slope errors with SD ``s * g_i * sigma_px_i``, where ``g_i`` is
   the residual's sensitivity to a radial (along the image meridian) pixel shift of edge point
   i, ``sigma_px_i`` the detector's 1-sigma error and ``s`` a global noise-scale factor;
-* prior: ``c ~ N(0, s^2 (lambda P)^-)`` (thin-plate penalty P, improper on its null space
-  {1, x, y}), z(0, 0) = 0 as a heavy pseudo-observation (the apex on the working plane).
+* prior: ``c ~ N(c_b, s^2 (lambda P)^-)`` (thin-plate penalty P, improper on its null space
+  {1, x, y}; ``c_b`` the reconstruction's fitted base surface, ``meta["prior_coeffs"]``),
+  z(0, 0) = 0 as a heavy pseudo-observation (the apex on the working plane).
 
 For every (s, lambda, theta) the coefficients are marginalised exactly; one generalised
 eigen-decomposition ``G v = mu (G + P_s) v`` (``G = A'WA``) makes every evaluation O(m) and
@@ -127,6 +128,7 @@ class LinearModel:
     A: object = None               # sparse (n, m) effective design
     b0: np.ndarray | None = None   # data vector (A c - b0 + J theta = residual)
     w: np.ndarray | None = None    # weights 1 / slope_sd^2
+    prior_mean: np.ndarray | None = None  # (m,) prior mean of c (the reconstruction's base)
 
     def data_rss(self, c, theta) -> float:
         """Weighted residual sum of squares of the linear model (noise scale 1)."""
@@ -159,7 +161,10 @@ class LinearModel:
         lam = 10.0 ** np.atleast_1d(np.asarray(log10_lam, float))
         theta = np.atleast_2d(np.asarray(theta, float))
         q = self.q0[None, :] - theta @ self.L.T
-        return (q / self.d(lam)) @ self.V.T
+        return (q / self.d(lam)) @ self.V.T + self._c_prior()
+
+    def _c_prior(self):
+        return 0.0 if self.prior_mean is None else self.prior_mean[None, :]
 
     def draw_coeffs(self, log_s, log10_lam, theta, rng) -> np.ndarray:
         """Coefficient draws c | s, lambda, theta (B, m)."""
@@ -169,7 +174,7 @@ class LinearModel:
         d = self.d(lam)
         q = self.q0[None, :] - theta @ self.L.T
         z = rng.standard_normal(d.shape)
-        return (q / d + np.exp(log_s)[:, None] * z / np.sqrt(d)) @ self.V.T
+        return (q / d + np.exp(log_s)[:, None] * z / np.sqrt(d)) @ self.V.T + self._c_prior()
 
     def surface_from(self, coeffs: np.ndarray) -> SplineHeight:
         s = self.surface
@@ -282,6 +287,10 @@ def build_linear_model(device, edges, recon, *, reject_sigma: float = 5.0,
     A = (sp.diags(ux) @ Bx + sp.diags(uy) @ By + sp.diags(dz_coeff) @ B0).tocsr()
     c_hat = surf.coeffs.ravel()
     b0 = A @ c_hat - base["res"][sel]
+    # the prior is centred on the reconstruction's base surface (its B-spline projection,
+    # ``meta["prior_coeffs"]``; zero for a conic base): the posterior is over c - c_prior
+    c_prior = np.asarray(surf.meta.get("prior_coeffs", np.zeros(c_hat.size)), float).ravel()
+    b0d = b0 - A @ c_prior
     w = 1.0 / slope_sd_all[sel] ** 2
     Aw = sp.diags(w) @ A
     a0 = tensor_design(np.array([0.0]), np.array([0.0]), surf.x0_mm, surf.y0_mm, surf.h_mm,
@@ -301,7 +310,7 @@ def build_linear_model(device, edges, recon, *, reject_sigma: float = 5.0,
     p_scale = float(np.trace(G) / max(np.trace(Pen), 1e-300))
     mu, V = sla.eigh(G, G + p_scale * Pen, driver="gv")  # "gvd" is ~10x slower here
     mu = np.clip(mu, 0.0, 1.0)
-    atb = np.asarray(Aw.T @ b0).ravel()
+    atb = np.asarray(Aw.T @ b0d).ravel()
     WJ = w[:, None] * J
     q0 = V.T @ atb
     L = V.T @ (A.T @ WJ)
@@ -310,9 +319,10 @@ def build_linear_model(device, edges, recon, *, reject_sigma: float = 5.0,
             "slope_sd_median_mrad": float(np.median(slope_sd_all[sel]) * 1e3),
             "free_degree": int(free_degree)}
     model = LinearModel(surface=surf, n_data=int(sel.size) + 1, m=m, rank_p=rank_p, V=V, mu=mu,
-                        p_scale=p_scale, q0=q0, L=L, btb0=float(np.sum(w * b0 * b0)),
-                        jwb=WJ.T @ b0, jwj=J.T @ WJ, sel=sel, slope_sd=slope_sd_all[sel],
-                        jacobian=J, nuisance_step=steps, info=info, A=A, b0=b0, w=w)
+                        p_scale=p_scale, q0=q0, L=L, btb0=float(np.sum(w * b0d * b0d)),
+                        jwb=WJ.T @ b0d, jwj=J.T @ WJ, sel=sel, slope_sd=slope_sd_all[sel],
+                        jacobian=J, nuisance_step=steps, info=info, A=A, b0=b0, w=w,
+                        prior_mean=c_prior)
     # first-order correction of the likelihood gradient along each nuisance: the pixel-space
     # residual res/g has weights g that move with the surface and the geometry; along the
     # nearly degenerate nuisance directions that second-order effect, correlated with the
