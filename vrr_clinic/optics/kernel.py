@@ -713,6 +713,11 @@ def _trace_index(i, kinds, params, aux, n_med, grin, start, stop, pos, dirs, opl
     status[i] = st
 
 
+#: public name of the per-ray in-place trace of ray ``i`` of (3, N) buffers (numba-callable;
+#: skips rays that are not ALIVE, flags a non-finite result ``FAILED``)
+trace_index = _trace_index
+
+
 @njit(parallel=True, cache=True, error_model="numpy")
 def _trace_parallel(kinds, params, aux, n_med, grin, start, stop, pos, dirs, opl, status, rec):
     for i in prange(pos.shape[1]):

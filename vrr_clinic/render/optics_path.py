@@ -98,24 +98,7 @@ def trace_chunk(kinds, params, aux, n_med, grin, runs, lo, hi, pos, dirs, opl, s
             K.quadric_block(kinds, params, n_med, a, b, lo, hi, pos, dirs, opl, st)
             continue
         for i in range(lo, hi):
-            if st[i] != ALIVE:
-                continue
-            qx, qy, qz, ex, ey, ez, o, s = _trace_ray(kinds, params, aux, n_med, grin, a, b,
-                                                      pos[0, i], pos[1, i], pos[2, i],
-                                                      dirs[0, i], dirs[1, i], dirs[2, i],
-                                                      opl[i], rec, 0)
-            if not (math.isfinite(qx) and math.isfinite(qy) and math.isfinite(qz)
-                    and math.isfinite(ex) and math.isfinite(ey) and math.isfinite(ez)):
-                st[i] = FAILED
-                continue
-            pos[0, i] = qx
-            pos[1, i] = qy
-            pos[2, i] = qz
-            dirs[0, i] = ex
-            dirs[1, i] = ey
-            dirs[2, i] = ez
-            opl[i] = o
-            st[i] = s
+            K.trace_index(i, kinds, params, aux, n_med, grin, a, b, pos, dirs, opl, st, rec)
 
 
 def chunk_runs(packed, start: int = 0, stop: int | None = None) -> np.ndarray:
