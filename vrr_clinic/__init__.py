@@ -7,3 +7,7 @@ scenes, PSF convolution, glare, acuity), ``render`` (retina / film ray tracer), 
 """
 
 __version__ = "0.1.0"
+
+from vrr_clinic._jitcache import ensure_fresh as _ensure_fresh_jit_cache
+
+_ensure_fresh_jit_cache()
