@@ -92,3 +92,54 @@ def test_bad_glare_parameters():
         G.GlareModel("vos")
     with pytest.raises(UserError):
         G.GlareModel("cie", pigmentation=3.0)
+
+
+@pytest.mark.parametrize("boundary", ["reflect", "zero"])
+@pytest.mark.parametrize("decimate", [1, 2, 4])
+def test_far_pass_channels_last_matches_planar_fft_fold(rng, boundary, decimate):
+    """The production far pass (channels-last; reflecting boundary by the DCT-II symmetric
+    convolution, bright pixels splatted from their list) equals the planar reference
+    (:func:`far_pass`: linear FFT convolution on the nodes, then the mirror fold) to
+    round-off, for the dim image min(x, T) and for the bright pixels x − T."""
+    from vrr_clinic.vision.convolve import far_pass, far_pass_hwc
+
+    H, W, C, pitch = 96, 160, 3, 4.0
+    x = rng.uniform(0.01, 1.0, (H, W, C))
+    for y, xx in ((40, 30), (0, 0), (95, 159), (10, 150)):
+        x[y, xx] = rng.uniform(1e4, 1e6, C)
+    thr = 10.0
+    gk = G.glare_kernel(np.ones((1, 1)), (H, W), pitch, G.GlareModel("cie", 50.0, 1.0),
+                        near_radius_px=16)
+    far = gk.far
+    planar = np.moveaxis(x, -1, 0)
+    dim = np.minimum(planar, thr)
+    ref = far_pass(dim, far, boundary, 1, decimate=decimate)
+    ref += far_pass(planar - dim, far, boundary, 1, decimate=decimate)
+    ys, xs = np.nonzero(np.any(x > thr, axis=-1))
+    vals = np.maximum(x[ys, xs] - thr, 0.0)
+    for _ in range(2):  # the second call uses the cached kernel response
+        out = np.zeros((H, W * C))
+        far_pass_hwc(x, thr, None, far, boundary, 1, out, (H, W, C), decimate=decimate)
+        far_pass_hwc(None, thr, (ys, xs, vals), far, boundary, 1, out, (H, W, C),
+                     decimate=decimate)
+        got = np.moveaxis(out.reshape(H, W, C), -1, 0)
+        assert np.max(np.abs(got - ref)) <= 1e-9 * np.max(ref)
+        assert np.all(np.abs(got - ref) <= 1e-9 * ref + 1e-12 * np.max(ref))
+    if boundary == "reflect":  # exact energy: far.total of the source
+        assert got.sum() == pytest.approx(x.sum() * far.total, rel=1e-12)
+
+
+@pytest.mark.parametrize("n, m", [(8, 5), (8, 8), (8, 9), (8, 20), (5, 31)])
+def test_alias_fold_gives_the_periodic_cosine_sum(n, m):
+    """The far kernel's DCT response: DCT-I of the folded quadrant equals the direct sum
+    Σ_{|j| ≤ m} q(|j|) cos(π k j / n) (the even kernel wrapped onto the period 2n)."""
+    import scipy.fft as sfft
+
+    from vrr_clinic.vision.convolve import _alias_fold
+
+    q = np.random.default_rng(m).random(m + 1)
+    j = np.arange(-m, m + 1)
+    k = np.arange(n + 1)
+    ref = (q[np.abs(j)][None, :] * np.cos(np.pi * k[:, None] * j[None, :] / n)).sum(axis=1)
+    np.testing.assert_allclose(sfft.dct(_alias_fold(q, n, 0), type=1), ref, rtol=0,
+                               atol=1e-13 * q.sum())

@@ -1,8 +1,10 @@
 """Numerical stress tests of the HDR convolution (marker ``stress``; see docs/stress.md).
 
 Scenes spanning 10 decades (1e-4 … 1e6 cd/m², and a 1e-5 / 1e5 sky-over-ground scene),
-convolved by the production path (float32 dim pass + float64 bright pass) and by the
-float64 dim path, each against the independent float64 reference
+convolved by the production path (``dim_dtype="auto"``: the HDR precision rule picks the
+split threshold and the dim-pass precision from the round-off bound), by the forced float32
+dim pass (P99 threshold) and by the float64 dim path, each against the independent float64
+reference
 (:func:`vrr_clinic.vision.convolve.reference_convolve`, scipy.signal.fftconvolve + the same
 boundary fold).
 """
@@ -15,17 +17,20 @@ from hypothesis import given
 from hypothesis import strategies as st
 from stress_profile import pick, stress_settings
 
-from vrr_clinic.vision.convolve import convolve, reference_convolve
+from vrr_clinic.vision.convolve import HDR_C_GLOB, HDR_C_LOC, convolve, reference_convolve
 
 pytestmark = pytest.mark.stress
 
 EPS32 = float(np.finfo(np.float32).eps)
 H, W = pick((96, 128), (192, 256))
 
-#: per-pixel relative error of the default (float32 dim pass) path on 10-decade night
-#: scenes: bright pixels < 1 % of the frame, dim pixels >= 1e-4 x the split threshold T
-#: (measured <= 1.2e-3; it is the absolute floor ABS_F32 x T over the darkest pixel)
+#: per-pixel relative error of the forced float32 dim pass (P99 threshold) on 10-decade
+#: night scenes: bright pixels < 1 % of the frame, dim pixels >= 1e-4 x the split threshold
+#: T (measured <= 1.2e-3; it is the absolute floor ABS_F32 x T over the darkest pixel)
 REL_F32 = 3e-3
+#: per-pixel relative error of the default path (HDR precision rule) on ANY scene: the
+#: issue's requirement, 0.1 % of every lit pixel
+REL_AUTO = 1e-3
 #: per-pixel relative error of the float64 dim path (measured ≤ 4e-6; the float32 output
 #: rounding is 6e-8)
 REL_F64 = 1e-5
@@ -66,6 +71,13 @@ def _rel(img, ref):
     return float(np.max(np.abs(img.astype(np.float64) - ref) / ref))
 
 
+def _auto_tol(info):
+    """What the default path must meet against the float64 reference: 1e-3, and its own
+    reported bound — but no tighter than REL_F64, the float64 reference's own accuracy on
+    these 10-decade scenes (a float64 FFT of 1e6 lamps over 1e-4 ground)."""
+    return min(REL_AUTO, max(info["hdr_error_bound"], REL_F64))
+
+
 def _dim_max(img, info):
     thr = info["bright_threshold"]
     return float(np.max(np.minimum(img, thr))) if thr is not None else float(img.max())
@@ -78,13 +90,17 @@ def _dim_max(img, info):
        background=st.floats(1e-4, 1e-2))
 def test_10_decade_night_scene_per_pixel_error(seed, n_lamps, ksize, sigma, background):
     """Lamps up to 1e6 cd/m² over a 1e-4 … 1e-2 background: every output pixel within
-    3e-3 (relative) of the float64 reference on the default path, 1e-5 on the float64 dim
-    path; energy conserved to 1e-6."""
+    1e-3 (relative) of the float64 reference on the default path and within its own
+    reported bound, 3e-3 on the forced float32 dim pass, 1e-5 on the float64 dim path;
+    energy conserved to 1e-6."""
     rng = np.random.default_rng(seed)
     img = night_scene(rng, n_lamps, background)
     k = psf(ksize, sigma)
     ref = reference_convolve(img, k)
-    r32 = convolve(img, k)
+    r = convolve(img, k)
+    assert _rel(r.image, ref) <= _auto_tol(r.info)
+    assert r.info["energy_rel_error"] <= 1e-6
+    r32 = convolve(img, k, dim_dtype=np.float32)
     assert r32.info["bright_pixels"] <= 0.01 * H * W
     assert _rel(r32.image, ref) <= REL_F32
     assert r32.info["energy_rel_error"] <= 1e-6
@@ -100,8 +116,8 @@ def test_the_hdr_split_is_what_keeps_dark_pixels_accurate():
     img = night_scene(rng, 6)
     k = psf(31, 2.0)
     ref = reference_convolve(img, k)
-    split = _rel(convolve(img, k).image, ref)
-    nosplit = _rel(convolve(img, k, hdr_split=False).image, ref)
+    split = _rel(convolve(img, k, dim_dtype=np.float32).image, ref)
+    nosplit = _rel(convolve(img, k, hdr_split=False, dim_dtype=np.float32).image, ref)
     assert split <= REL_F32
     assert nosplit > 100 * split
 
@@ -110,31 +126,76 @@ def test_the_hdr_split_is_what_keeps_dark_pixels_accurate():
 def test_float32_path_absolute_error_floor(scene):
     """On ANY scene the float32 path's error is below 1e-6 × the largest dim-pass pixel
     (plus the float32 output rounding): the FFT round-off floor the relative bound rests on.
-    The float64 dim path meets 1e-5 relative on the same scenes."""
+    The float64 dim path meets 1e-5 relative on the same scenes, the default path 1e-3."""
     rng = np.random.default_rng(11)
     img = {"night": lambda: night_scene(rng, 8),
            "sky": lambda: sky_scene(rng),
            "log-uniform": lambda: (10 ** rng.uniform(-4, 6, (H, W))).astype(np.float32)}[scene]()
     k = psf(31, 2.0)
     ref = reference_convolve(img, k)
-    r = convolve(img, k)
+    r = convolve(img, k, dim_dtype=np.float32)
     err = np.abs(r.image.astype(np.float64) - ref)
     assert (err <= ABS_F32 * _dim_max(img, r.info) + 2 * EPS32 * ref).all()
     assert _rel(convolve(img, k, dim_dtype=np.float64).image, ref) <= REL_F64
+    assert _rel(convolve(img, k).image, ref) <= REL_AUTO
 
 
-@pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
-    "finding: when the bright part covers more than 1 % of the frame (a 1e5 cd/m2 sky over "
-    "40 % of it) the P99 threshold does not split it off, and the float32 dim pass leaves "
-    "~3e-2 cd/m2 of round-off on 1e-5 cd/m2 ground (relative error ~3e3 per pixel)"))
 def test_10_decade_sky_over_ground_per_pixel_error():
-    """The default path must meet the per-pixel bound on a 10-decade scene whatever the
-    area of its bright part (e.g. by choosing the float64 dim pass from the dynamic range)."""
+    """The default path meets the per-pixel bound on a 10-decade scene whatever the area of
+    its bright part: a 1e5 sky over 40 % of the frame above 1e-5 ground (the forced float32
+    pass leaves ~3e-2 cd/m² of round-off there, relative error ~3e3). The rule picks the
+    float64 dim pass (lowering the threshold would send 40 % of the frame to the bright
+    pass) and its reported bound holds."""
     rng = np.random.default_rng(5)
     img = sky_scene(rng)
     k = psf(31, 2.0)
     ref = reference_convolve(img, k)
-    assert _rel(convolve(img, k).image, ref) <= REL_F32
+    r = convolve(img, k)
+    assert r.info["dim_dtype"] == "float64"
+    assert _rel(r.image, ref) <= _auto_tol(r.info)
+    assert _rel(convolve(img, k, dim_dtype=np.float32).image, ref) > 1.0  # the finding
+    assert r.info["energy_rel_error"] <= 1e-6
+
+
+def test_precision_rule_bound_holds_and_is_not_vacuous():
+    """The round-off model behind the rule: on the forced float32 path the max abs error
+    (less the float32 rounding of the result, 4·2⁻²⁴ relative; float64 bright sums) stays
+    below eps32 · (C_LOC · max(dim) + C_GLOB ·
+    sqrt(log2 N) · RMS(dim)), and on the sky scene that bound is within 10× of the error
+    (so it is not vacuous)."""
+    rng = np.random.default_rng(3)
+    k = psf(31, 2.0)
+    ratios = []
+    for img in (sky_scene(rng), night_scene(rng, 8),
+                (10 ** rng.uniform(-4, 4, (H, W))).astype(np.float32)):
+        ref = reference_convolve(img, k)
+        r = convolve(img, k, dim_dtype=np.float32, bright_dtype="float64")
+        d = np.minimum(img, r.info["bright_threshold"] or np.inf).astype(np.float64)
+        n = np.prod(r.info["padded_shape"])
+        bound = EPS32 * (HDR_C_LOC * d.max()
+                         + HDR_C_GLOB * np.sqrt(np.log2(n)) * np.sqrt((d * d).mean()))
+        # less the rounding of the result itself: the bright part is added into the float32
+        # row-folded result, the mirrored margins summed there and rounded (≤ 4·2⁻²⁴ rel.)
+        err = np.abs(r.image.astype(np.float64) - ref) - 4 * 2.0**-24 * ref
+        ratios.append(err.max() / bound)
+    assert max(ratios) <= 1.0
+    assert ratios[0] >= 0.1
+
+
+def test_precision_rule_keeps_float32_on_a_night_scene():
+    """A night scene whose bright part is a few lamps keeps the float32 dim pass: the rule
+    lowers the threshold (no extra bright pixels here) rather than switching to float64,
+    and the error drops with the threshold."""
+    rng = np.random.default_rng(2)
+    img = night_scene(rng, 6, background=1e-3)
+    k = psf(31, 2.0)
+    ref = reference_convolve(img, k)
+    r = convolve(img, k)
+    old = convolve(img, k, dim_dtype=np.float32)
+    assert r.info["dim_dtype"] == "float32"
+    assert r.info["bright_threshold"] <= old.info["bright_threshold"]
+    assert _rel(r.image, ref) <= _auto_tol(r.info)
+    assert _rel(r.image, ref) <= _rel(old.image, ref) * 1.01
 
 
 # ---------------------------------------------------------------- float32 vs float64
@@ -150,14 +211,17 @@ def test_float32_and_float64_inputs_and_paths_agree(seed, decades, ksize, channe
     x64 = 10 ** rng.uniform(-decades / 2, decades / 2, shape)
     x32 = x64.astype(np.float32)
     k = psf(ksize, 2.5)
-    a = convolve(x32, k)
-    b = convolve(x32.astype(np.float64), k)
+    a = convolve(x32, k, dim_dtype=np.float32)
+    b = convolve(x32.astype(np.float64), k, dim_dtype=np.float32)
     assert a.image.dtype == np.float32 == b.image.dtype
     np.testing.assert_allclose(b.image, a.image, rtol=4 * EPS32, atol=0)
     c = convolve(x32, k, dim_dtype=np.float64)
     dmax = _dim_max(x32, a.info)
     assert np.all(np.abs(a.image - c.image.astype(np.float64))
                   <= ABS_F32 * dmax + 2 * EPS32 * c.image)
-    for r in (a, c):
+    d = convolve(x32, k)  # default: the HDR precision rule
+    ref = reference_convolve(x32, k)
+    assert _rel(d.image, ref) <= _auto_tol(d.info)
+    for r in (a, c, d):
         assert r.info["energy_rel_error"] <= 1e-6
         assert np.isfinite(r.image).all() and (r.image >= 0).all()

@@ -175,6 +175,8 @@ def simulate_cmd(
            "bright_sources": info["bright_sources"], "bright_pixels": info["bright_pixels"],
            "bright_threshold": info["bright_threshold"], "bright_method": info["bright_method"],
            "glare_tail_pass": info.get("far_method", "none"),
+           "dim_dtype": info.get("dim_dtype"), "hdr_rule": info.get("hdr_rule"),
+           "hdr_error_bound": info.get("hdr_error_bound"),
            "glare": gm.model if gm else None, "glare_fraction": info.get("glare_fraction", 0.0),
            "glare_quality": glare_quality,
            "psf_source": psf.source, "psf_figures": psf.figures,

@@ -9,6 +9,19 @@ pixel ``(K_h // 2, K_w // 2)``):
    ``bright = x − dim`` (non-zero only on the few pixels of headlamps, street lamps, the sun
    …). One fused pass (numba) reads the image once: input checks, energy in, the split and
    the zero-padded dim image, all channels-last ``(H, W, C)`` like the image (no transposes).
+   **HDR precision rule** (``dim_dtype="auto"``, default): the dim pass's FFT round-off is
+   bounded (calibrated, docs/vision.md) by
+   ``E = eps · (C_LOC · max(dim) + C_GLOB · sqrt(log2 N) · RMS(dim))`` in absolute terms on
+   every pixel (N = padded samples, C_LOC = 2, C_GLOB = 4). It must stay below
+   ``tol_dim · floor``, floor = the darkest lit input pixel (× the smallest in-frame kernel
+   mass with ``boundary="zero"``), tol_dim = ``hdr_tol`` (10⁻³) − the float32 bright-sum
+   bound (6.1·10⁻⁵) − 2⁻²⁴. If float32 at T misses it, the threshold is lowered to the
+   largest T′ that meets it (estimated on the sample, confirmed on the exact statistics of
+   the fused pass), unless the pixels this adds to the bright pass would cost more than a
+   float64 dim pass; then the dim pass runs in float64 at T. ``info["dim_error_bound"]``,
+   ``info["hdr_error_bound"]`` (dim + bright sums + output rounding, relative to the
+   darkest lit pixel), ``info["hdr_rule"]`` and ``info["dim_dtype"]`` report the outcome.
+   ``dim_dtype=np.float32`` / ``np.float64`` force a precision at the P99 threshold.
 2. **Dim pass**: zero-padded linear convolution by float32 FFTs, padded size
    ``next_fast_len(H + K_h − 1) × next_fast_len(W + K_w − 1)``: a real FFT along the rows
    of the H image rows only, then a complex FFT along the columns (zero rows padded there),
@@ -25,8 +38,13 @@ pixel ``(K_h // 2, K_w // 2)``):
    a float32 dim pass and ≤ 1024 bright pixels) are within (n + 2)·2⁻²⁴ ≤ 6.1·10⁻⁵ of exact
    in every pixel; ``bright_dtype="float64"`` sums in float64.
 4. **Far pass** (optional, the wide-angle glare tail): the smooth far part of the kernel applied
-   on a grid decimated by ``decimate`` (linear splatting onto coarse nodes, float64 FFT,
-   Keys-cubic interpolation back), rescaled so its energy is exact. See :mod:`.glare`. With
+   on a grid decimated by ``decimate`` (linear splatting onto coarse nodes, float64
+   transforms, Keys-cubic interpolation back), rescaled so its energy is exact. See
+   :mod:`.glare` and :func:`far_pass_hwc`: channels-last, the dim image splatted by numba
+   straight from the image, the bright pixels from their list; with ``reflect`` the
+   convolution is the DCT-II symmetric convolution on the Hc × Wc nodes (the even far
+   kernel's response cached on the :class:`FarField`), with ``zero`` a linear FFT on the
+   occupied nodes; both interpolated straight into the final pass's input. With
    no bright pixels it is skipped (``far_mode="auto"``): its energy is added as a uniform veil.
 5. **Boundary rule** ``"reflect"`` (default): the frame's edges are mirrors for scattered
    light. The part of the linear convolution that falls outside the frame is folded back
@@ -52,7 +70,7 @@ import threading
 import time
 from collections import OrderedDict
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numba as nb
 import numpy as np
@@ -332,6 +350,8 @@ class FarField:
     total: float
     support_px: int | None = None   # the weight vanishes beyond this radius
     bright_decimate: int | None = None  # finer step for the bright-source image
+    #: node-sampled kernel spectra kept between calls (None: not cached)
+    spectra: dict | None = field(default_factory=dict, repr=False, compare=False)
 
 
 def _keys_matrix(n_fine: int, n_nodes: int, s: int, first_node: int) -> np.ndarray:
@@ -432,6 +452,217 @@ def far_pass(x: np.ndarray, far: FarField, boundary: str, workers: int,
     return fine
 
 
+@nb.njit(parallel=True, cache=True)
+def _csr_rows(indptr, indices, data, src, thr, out):  # pragma: no cover - numba
+    """out[j] (+)= Σ_p data[p] · min(src[indices[p]], thr) for the CSR rows j of a sparse
+    matrix (float64 sums; parallel over output rows, no write conflicts). ``src`` (n, L)."""
+    n_out, L = out.shape
+    for j in nb.prange(n_out):
+        o = out[j]
+        for p in range(indptr[j], indptr[j + 1]):
+            w = data[p]
+            r = src[indices[p]]
+            for i in range(L):
+                o[i] += w * min(np.float64(r[i]), thr)
+
+
+@nb.njit(parallel=True, cache=True)
+def _csr_cols(indptr, indices, data, src, out):  # pragma: no cover - numba
+    """out[a, j, c] = Σ_p data[p] · src[a, indices[p], c] (a sparse matrix applied along the
+    middle axis of ``src`` (A, n, C) → ``out`` (A, n_out, C); parallel over a)."""
+    A, n_out, C = out.shape
+    for a in nb.prange(A):
+        for j in range(n_out):
+            for c in range(C):
+                out[a, j, c] = 0.0
+            for p in range(indptr[j], indptr[j + 1]):
+                w = data[p]
+                for c in range(C):
+                    out[a, j, c] += w * src[a, indices[p], c]
+
+
+@nb.njit(parallel=True, cache=True)
+def _interp_rows(indptr, indices, data, src, C, scale, out, rowsum, add):  # pragma: no cover
+    """Rows of the Keys interpolation, clipped at 0: v[h] = max(Σ_p data[p] src[indices[p]],
+    0) (src (n, W·C), channels interleaved). ``add``: out[h] += scale[c] · v[h]; else the
+    per-row, per-channel sums of v into ``rowsum`` (H, C) (two calls: energy, then add)."""
+    H = out.shape[0]
+    L = src.shape[1]
+    for h in nb.prange(H):
+        v = np.zeros(L)
+        for p in range(indptr[h], indptr[h + 1]):
+            w = data[p]
+            r = src[indices[p]]
+            for i in range(L):
+                v[i] += w * r[i]
+        if add:
+            o = out[h]
+            for i in range(L):
+                if v[i] > 0:
+                    o[i] += scale[i % C] * v[i]
+        else:
+            for i in range(L):
+                if v[i] > 0:
+                    rowsum[h, i % C] += v[i]
+
+
+def _alias_fold(q: np.ndarray, n: int, axis: int) -> np.ndarray:
+    """Fold an even sequence given for offsets 0 … m (``q`` along ``axis``) onto 0 … n, the
+    offsets of its period-2n extension (offset j > n lands on 2n − j, j ≥ 2n on j − 2n …),
+    weighted for DCT-I: ``dct(out, type=1)[k] = Σ_{j ∈ Z} q(|j|) cos(π k j / n)``."""
+    q = np.moveaxis(q, axis, 0)
+    out = np.zeros((n + 1,) + q.shape[1:])
+    for j0 in range(0, q.shape[0], n):  # blocks of n offsets: alternately up and down
+        blk = q[j0:j0 + n]
+        b = j0 // n
+        if b % 2 == 0:
+            out[:blk.shape[0]] += blk
+        else:  # offsets j0 … j0+len-1 (j0 = b·n) land on n … n−len+1
+            out[n - blk.shape[0] + 1:n + 1] += blk[::-1]
+        if b:  # offsets ±j0 (j0 > 0) both land on 0 or n, where DCT-I counts a sample once
+            out[0 if b % 2 == 0 else n] += blk[0]
+    return np.moveaxis(out, 0, axis)
+
+
+def _csr(m):
+    from scipy.sparse import csr_matrix
+
+    m = csr_matrix(m)
+    return m.indptr.astype(np.int64), m.indices.astype(np.int64), m.data.astype(np.float64)
+
+
+def far_pass_hwc(x: np.ndarray | None, thr: float, points, far: FarField, boundary: str,
+                 workers: int, out: np.ndarray, shape_hwc: tuple[int, int, int],
+                 decimate: int | None = None) -> None:
+    """:func:`far_pass` channels-last, added into ``out`` (H, W·C) float64, in place.
+
+    The source is ``min(x, thr)`` for an image ``x`` (H, W, C) (``thr`` = inf: all of it), or,
+    with ``points = (ys, xs, vals)``, the point sources ``vals`` (n, C) at pixels (ys, xs)
+    (the bright part, splatted straight from its pixel list). Same method and result as
+    :func:`far_pass` (linear splat, node-sampled kernel, mirror fold, Keys cubics, energy
+    rescaled to exactly ``far.total`` of the source with ``reflect``; equal to round-off,
+    tested), but: no planar float64 copies of the image (the splat and the interpolation are
+    sparse products done by numba on the (H, W, C) layout); with ``reflect`` the fold of
+    the linear convolution with the even far kernel is computed as the convolution of the
+    half-sample symmetric extension, i.e. by DCT-II on the Hc × Wc nodes (Martucci 1994)
+    instead of an FFT over the occupied nodes plus twice the kernel's reach; the kernel's
+    response is cached on ``far.spectra``; the interpolation (clipped at 0, rescaled)
+    accumulates straight into ``out``.
+    """
+    H, W, C = shape_hwc
+    s = max(1, int(far.decimate if decimate is None else decimate))
+    Hc, Wc = -(-H // s), -(-W // s)
+    ny, nx = Hc + 2, Wc + 2
+    if points is None:
+        sy = _csr(_splat_matrix(H, Hc, s))
+        sx = _csr(_splat_matrix(W, Wc, s))
+        A = np.zeros((ny, W * C))
+        _csr_rows(*sy, x.reshape(H, W * C), float(thr), A)
+        X = np.empty((ny, nx, C))
+        _csr_cols(*sx, A.reshape(ny, W, C), X)
+    else:
+        ys, xs_, vals = points
+        X = np.zeros((ny, nx, C))
+        uy = (ys + 0.5) / s - 0.5
+        ux = (xs_ + 0.5) / s - 0.5
+        jy, jx = np.floor(uy).astype(np.int64), np.floor(ux).astype(np.int64)
+        ty, tx = uy - jy, ux - jx
+        for ry, wy in ((jy + 1, 1.0 - ty), (jy + 2, ty)):
+            for rx, wx in ((jx + 1, 1.0 - tx), (jx + 2, tx)):
+                np.add.at(X, (ry, rx), (wy * wx)[:, None] * vals)
+    e_src = X.sum(axis=(0, 1))  # the splat keeps the sum (its columns sum to 1)
+    Xc = np.moveaxis(X, -1, 0)  # (C, ny, nx) view for the transforms
+    hk_y, hk_x = ny - 1, nx - 1
+    if far.support_px is not None:
+        hk_y = min(hk_y, -(-far.support_px // s) + 1)
+        hk_x = min(hk_x, -(-far.support_px // s) + 1)
+    if not np.any(e_src):
+        return
+
+    def quadrant() -> np.ndarray:  # the far weight is radial: one quadrant, mirrored later
+        qy = (np.arange(0, hk_y + 1) * s).astype(np.float64)
+        qx = (np.arange(0, hk_x + 1) * s).astype(np.float64)
+        q = far.weight(qy[:, None], qx[None, :])
+        q[qy >= H, :] = 0.0  # the kernel spans the frame's displacements only
+        q[:, qx >= W] = 0.0
+        return q
+
+    def cached(key, make):
+        spec = far.spectra.get(key) if far.spectra is not None else None
+        if spec is None:
+            spec = make()
+            if far.spectra is not None:
+                if len(far.spectra) >= 4:
+                    far.spectra.pop(next(iter(far.spectra)))
+                far.spectra[key] = spec
+        return spec
+
+    if boundary == "reflect":
+        # symmetric convolution (Martucci 1994): the reflecting fold of a linear convolution
+        # with an even kernel is the convolution of the half-sample symmetric extension of
+        # the frame, diagonalised by the DCT-II: y = IDCT-II(DCT-II(x) · H), H the real
+        # spectrum of the kernel wrapped onto the 2·Hc × 2·Wc period. The splat's edge nodes
+        # (−1 and Hc) fold onto their mirrors 0 and Hc − 1 first.
+        Xf = np.ascontiguousarray(Xc[:, 1:-1, 1:-1])
+        Xf[:, 0, :] += Xc[:, 0, 1:-1]
+        Xf[:, -1, :] += Xc[:, -1, 1:-1]
+        Xf[:, :, 0] += Xc[:, 1:-1, 0]
+        Xf[:, :, -1] += Xc[:, 1:-1, -1]
+        Xf[:, 0, 0] += Xc[:, 0, 0]
+        Xf[:, 0, -1] += Xc[:, 0, -1]
+        Xf[:, -1, 0] += Xc[:, -1, 0]
+        Xf[:, -1, -1] += Xc[:, -1, -1]
+
+        def response() -> np.ndarray:
+            # H[k1, k2] = Σ_n h(n1, n2) cos(π k1 n1 / Hc) cos(π k2 n2 / Wc) over all offsets:
+            # the quadrant folded onto 0 … Hc (offsets n and 2·Hc − n alias), then DCT-I
+            q = _alias_fold(_alias_fold(quadrant(), Hc, 0), Wc, 1)
+            return np.ascontiguousarray(sfft.dctn(q, type=1, workers=workers)[:Hc, :Wc])
+
+        Hk = cached(("dct", s, hk_y, hk_x, H, W), response)
+        F = sfft.idctn(sfft.dctn(Xf, type=2, axes=(1, 2), workers=workers) * Hk, type=2,
+                       axes=(1, 2), workers=workers, overwrite_x=True)
+        Y = np.pad(F, ((0, 0), (2, 2), (2, 2)), mode="symmetric")  # nodes -2 … Hc+1
+    else:
+        # only the nodes that carry light enter the FFT (a sparse bright image is a small box)
+        occupied = np.nonzero(np.any(X != 0, axis=-1))
+        r0, r1 = int(occupied[0].min()), int(occupied[0].max()) + 1
+        c0, c1 = int(occupied[1].min()), int(occupied[1].max()) + 1
+        Xs = Xc[:, r0:r1, c0:c1]
+        by, bx = r1 - r0, c1 - c0
+        shape = padded_shape(by, bx, 2 * hk_y + 1, 2 * hk_x + 1)
+
+        def kernel_spectrum() -> np.ndarray:
+            q = quadrant()
+            q = np.concatenate([q[:0:-1], q], axis=0)
+            return sfft.rfft2(np.concatenate([q[:, :0:-1], q], axis=1), s=shape,
+                              workers=workers)
+
+        spec = cached(("fft", s, hk_y, hk_x, H, W, shape), kernel_spectrum)
+        Y = sfft.irfft2(sfft.rfft2(Xs, s=shape, workers=workers) * spec, s=shape,
+                        workers=workers)
+        Y = Y[:, :by + 2 * hk_y, :bx + 2 * hk_x]
+        start = (r0 - 1 - hk_y, c0 - 1 - hk_x)  # node of Y[:, 0, 0]
+        F = np.zeros((C, Hc + 4, Wc + 4))  # nodes -2 … Hc+1
+        fold_add(F, Y, 0, 0, "zero", (start[0] + 2, start[1] + 2))
+        Y = F
+    ky = _keys_matrix(H, Y.shape[1], s, -2)
+    kx = _keys_matrix(W, Y.shape[2], s, -2)
+    # columns to fine (nodes a, fine w, c), then the rows straight into out (H, W·C), clipped
+    # at 0 and (reflect) rescaled to the exact energy far.total × the source's
+    P = np.empty((Y.shape[1], W, C))
+    _csr_cols(*_csr(kx), np.ascontiguousarray(np.moveaxis(Y, 0, -1)), P)
+    P2 = P.reshape(Y.shape[1], W * C)
+    cy_ = _csr(ky)
+    scale = np.ones(C)
+    rowsum = np.zeros((H, C))
+    if boundary == "reflect":
+        _interp_rows(*cy_, P2, C, scale, out, rowsum, False)
+        got = rowsum.sum(axis=0)
+        scale = np.where(got > 0, e_src * far.total / np.where(got > 0, got, 1.0), 1.0)
+    _interp_rows(*cy_, P2, C, scale, out, rowsum, True)
+
+
 # --------------------------------------------------------------------------- fused passes
 # The convolution runs channels-last, (H, W, C) like the images: no transposes. fastmath
 # without nnan/ninf, so NaN and inf still propagate into the row sums (the input checks).
@@ -439,31 +670,98 @@ _FM = {"reassoc", "contract", "arcp", "nsz"}
 
 
 @nb.njit(parallel=True, cache=True, fastmath=_FM)
-def _prepare(x, thr, buf, rowsum, rowneg, rowbright):  # pragma: no cover - numba
+def _prepare(x, xi, thr, thr_hi, buf, rowsum, rowneg, rowbright, rowstat,
+             rowbits):  # pragma: no cover - numba
     """One read of the image ``x`` (H, W, C): ``buf[y, :W] = min(x, thr)`` zero-padded to
-    buf's width, per-row float64 sums (NaN / inf show there), counts of negative pixels and
-    of values above ``thr``."""
+    buf's width, per-row float64 sums (NaN / inf show there), counts of negative values and
+    of values above ``thr``; for the HDR precision rule ``rowstat[y] = (·, ·, Σ min(x, thr)²,
+    values above thr_hi)`` and ``rowbits[y] = (max x, min positive x)`` as the bit patterns
+    of ``xi`` (x viewed as integers: for non-negative floats the order is the same, and the
+    integer max / min vectorise where the float ones, NaN-aware, do not)."""
     H, W, C = x.shape
     Wp = buf.shape[1]
     t = x.dtype.type(thr)
+    th = x.dtype.type(thr_hi)
+    zero = x.dtype.type(0)
+    izero = xi.dtype.type(0)
+    ibig = xi.dtype.type(np.iinfo(xi.dtype).max)
     x2 = x.reshape(H, W * C)
+    i2 = xi.reshape(H, W * C)
     b2 = buf.reshape(H, Wp * C)
     for y in nb.prange(H):
         xr = x2[y]
+        ir = i2[y]
         b = b2[y]
         s = 0.0
         neg = 0
         nbr = 0
-        for j in range(W * C):
+        nhi = 0
+        sq = zero  # in the image's precision: an estimate for the error bound
+        mx = izero
+        mn = ibig
+        for j in range(W * C):  # branch-free, one type per quantity: vectorised
             v = xr[j]
             s += v
-            neg += v < 0
+            neg += v < zero
             nbr += v > t
-            b[j] = min(v, t)
+            nhi += v > th
+            d = min(v, t)
+            b[j] = d
+            sq += d * d
+            iv = ir[j]
+            mx = max(mx, iv)
+            mn = min(mn, iv if iv > izero else ibig)
         for j in range(W * C, Wp * C):
             b[j] = 0
         rowsum[y] = s
         rowneg[y] = neg
+        rowbright[y] = nbr
+        rowstat[y, 2] = sq
+        rowstat[y, 3] = nhi
+        rowbits[y, 0] = mx
+        rowbits[y, 1] = mn
+
+
+@nb.njit(parallel=True, cache=True, fastmath=_FM)
+def _sample_stats(s, thr):  # pragma: no cover - numba
+    """(min positive, Σ min(s, thr)², count) of a strided sample ``s`` (h, w, C)."""
+    h, w, C = s.shape
+    mins = np.full(h, np.inf)
+    sqs = np.zeros(h)
+    t = s.dtype.type(thr)
+    for y in nb.prange(h):
+        mn = np.inf
+        sq = 0.0
+        for i in range(w):
+            for c in range(C):
+                v = s[y, i, c]
+                if v > 0:
+                    mn = min(mn, v)
+                d = np.float64(min(v, t))
+                sq += d * d
+        mins[y] = mn
+        sqs[y] = sq
+    return mins.min(), sqs.sum(), h * w * C
+
+
+@nb.njit(parallel=True, cache=True, fastmath=_FM)
+def _clamp(buf, W, t, rowsq, rowbright):  # pragma: no cover - numba
+    """buf[:, :W] = min(buf, t) in place, with the per-row Σ buf² (float64) and the per-row
+    count of values that were above ``t``."""
+    H, _, C = buf.shape
+    tt = buf.dtype.type(t)
+    for y in nb.prange(H):
+        sq = 0.0
+        nbr = 0
+        r = buf[y]
+        for i in range(W):
+            for c in range(C):
+                v = r[i, c]
+                nbr += v > tt
+                d = min(v, tt)
+                r[i, c] = d
+                sq += np.float64(d) * d
+        rowsq[y] = sq
         rowbright[y] = nbr
 
 
@@ -658,6 +956,65 @@ _BRIGHT_F32_MAX = 1024
 _THREADS_MIN_SAMPLES = 1 << 20
 
 
+#: (_BRIGHT_F32_MAX + 2) * 2**-24: the relative error bound of the float32 bright sums
+_BRIGHT_F32_BOUND = (_BRIGHT_F32_MAX + 2) * 2.0**-24
+_EPS32 = float(np.finfo(np.float32).eps)
+#: round-off model of the dim pass (calibrated in docs/vision.md, "HDR precision rule"):
+#: max |error| over the frame <= eps · (C_LOC · max(dim) + C_GLOB · sqrt(log2 N) · RMS(dim))
+HDR_C_LOC = 2.0
+HDR_C_GLOB = 4.0
+#: extra seconds per padded sample (× channels) of a float64 dim pass over a float32 one
+_F64_DIM_EXTRA = 1.0e-8
+
+
+def dim_error_bound(dtype, dim_max: float, dim_rms: float, n_samples: int) -> float:
+    """Absolute round-off bound of the dim pass in ``dtype`` (any output pixel): the FFT
+    convolution's error near the largest dim value (``C_LOC · eps · max``) plus the error
+    spread over the whole frame, which grows like sqrt(log2 N) × the RMS of the input."""
+    eps = float(np.finfo(dtype).eps)
+    return eps * (HDR_C_LOC * dim_max
+                  + HDR_C_GLOB * math.sqrt(math.log2(max(n_samples, 2))) * dim_rms)
+
+
+def _per_floor(err: float, floor: float) -> float:
+    if err == 0 or math.isinf(floor):
+        return 0.0
+    return err / floor if floor > 0 else math.inf
+
+
+def _floor_weight(k: np.ndarray, H: int, W: int, boundary: str) -> float:
+    """Lower bound of out / min(x) (light kept in the frame): 1 with the reflecting
+    boundary; with ``zero``, the smallest kernel mass falling inside the frame at a corner."""
+    if boundary == "reflect":
+        return 1.0
+    kh, kw = k.shape[-2:]
+    cy, cx = kh // 2, kw // 2
+    y0, y1 = max(0, cy - H + 1), min(kh, cy + H)
+    x0, x1 = max(0, cx - W + 1), min(kw, cx + W)
+    q = [k[:, y0:cy + 1, x0:cx + 1], k[:, y0:cy + 1, cx:x1], k[:, cy:y1, x0:cx + 1],
+         k[:, cy:y1, cx:x1]]
+    return float(min(float(b.sum(axis=(1, 2)).min()) for b in q))
+
+
+def _threshold_for(budget_abs: float, dim_rms: float, n_samples: int) -> float:
+    """Largest float32 threshold T with dim_error_bound(float32, T, rms) <= budget_abs (≤ 0:
+    none; the float32 pass cannot meet the budget whatever the split)."""
+    if math.isinf(budget_abs):
+        return math.inf
+    t = (budget_abs - dim_error_bound(np.float32, 0.0, dim_rms, n_samples)) / (
+        _EPS32 * HDR_C_LOC)
+    return float(np.nextafter(np.float32(t), np.float32(0))) if t > 0 else 0.0
+
+
+def _bright_cost(n: int, kh: int, kw: int, C: int, n_samples: int, dim32: bool) -> float:
+    """Estimated seconds of the bright pass for ``n`` bright values (pixel × channel; the
+    direct sums skip zero channels) by the method auto picks."""
+    if n == 0:
+        return 0.0
+    f32 = dim32 and n <= _BRIGHT_F32_MAX * C
+    return min(n * kh * kw / (4.5e9 if f32 else 1.5e9), 2.0 * C * n_samples * 2.5e-8)
+
+
 def _cpus() -> int:
     try:
         return len(os.sched_getaffinity(0))
@@ -682,10 +1039,10 @@ def auto_workers() -> int:
 
 def convolve(data: np.ndarray, kernel: np.ndarray, *, boundary: str = "reflect",
              hdr_split: bool = True, bright_k: float = 10.0, bright_method: str = "auto",
-             far: FarField | None = None, workers: int | str = "auto", dim_dtype=np.float32,
+             far: FarField | None = None, workers: int | str = "auto", dim_dtype="auto",
              cache: SpectrumCache | None = None,
              stimulus_cache: dict | None = None, far_mode: str = "auto",
-             bright_dtype: str = "auto") -> ConvolutionResult:
+             bright_dtype: str = "auto", hdr_tol: float = 1e-3) -> ConvolutionResult:
     """Convolve an HDR image with a PSF kernel; see the module docstring for the method.
 
     ``bright_dtype`` (direct bright pass): ``"auto"`` sums in float32 when the dim pass is
@@ -700,6 +1057,8 @@ def convolve(data: np.ndarray, kernel: np.ndarray, *, boundary: str = "reflect",
     one thread, where thread hand-overs would cost more than they save. ``"auto"`` (default):
     :func:`auto_workers` — 2, or 1 on an oversubscribed machine. ``info["workers"]`` is the
     number used.
+    ``dim_dtype``: ``"auto"`` (the HDR precision rule of the module docstring: every lit pixel
+    within ``hdr_tol`` by the round-off bound) or ``np.float32`` / ``np.float64`` forced.
     Returns the float32 image (same layout as ``data``) and an ``info`` dict with
     ``energy_in``, ``energy_out``, ``bright_pixels``, ``bright_threshold``, ``bright_method``,
     ``padded_shape`` and per-pass seconds.
@@ -712,9 +1071,17 @@ def convolve(data: np.ndarray, kernel: np.ndarray, *, boundary: str = "reflect",
         raise UserError(f"bright_method must be auto, direct or fft, got {bright_method!r}")
     if bright_dtype not in ("auto", "float32", "float64"):
         raise UserError(f"bright_dtype must be auto, float32 or float64, got {bright_dtype!r}")
-    dim_dtype = np.dtype(dim_dtype)
-    if dim_dtype not in (np.float32, np.float64):
-        raise UserError(f"dim_dtype must be float32 or float64, got {dim_dtype}")
+    if isinstance(dim_dtype, str) and dim_dtype == "auto":
+        dim_dtype = None
+    else:
+        try:
+            dim_dtype = np.dtype(dim_dtype)
+        except TypeError:
+            dim_dtype = None if dim_dtype is None else np.dtype(object)
+        if dim_dtype is None or dim_dtype not in (np.float32, np.float64):
+            raise UserError(f"dim_dtype must be 'auto', float32 or float64, got {dim_dtype}")
+    if not (0 < hdr_tol < 1):
+        raise UserError(f"hdr_tol must be between 0 and 1, got {hdr_tol}")
     if workers == "auto":
         workers = auto_workers()
     elif isinstance(workers, str) or int(workers) < 1:
@@ -729,11 +1096,12 @@ def convolve(data: np.ndarray, kernel: np.ndarray, *, boundary: str = "reflect",
         return _convolve(data, kernel, boundary, hdr_split, bright_k, bright_method, far,
                          workers, dim_dtype,
                          DEFAULT_CACHE if cache is None else cache, stimulus_cache, far_mode,
-                         bright_dtype)
+                         bright_dtype, hdr_tol)
 
 
 def _convolve(data, kernel, boundary, hdr_split, bright_k, bright_method, far, workers,
-              dim_dtype, cache, stimulus_cache, far_mode, bright_dtype) -> ConvolutionResult:
+              dim_dtype, cache, stimulus_cache, far_mode, bright_dtype,
+              hdr_tol) -> ConvolutionResult:
     t0 = time.perf_counter()
     a = np.asarray(data)
     if a.ndim not in (2, 3):
@@ -763,6 +1131,11 @@ def _convolve(data, kernel, boundary, hdr_split, bright_k, bright_method, far, w
 
     # ---- threshold for the split (from a strided sample: a heuristic, not a statistic)
     thr = math.inf
+    auto = dim_dtype is None
+    n_samples = shape[0] * shape[1]
+    wfloor = _floor_weight(k, H, W, boundary)
+    tol_dim = hdr_tol - _BRIGHT_F32_BOUND - 2.0**-24
+    t_low = math.inf
     if hdr_split:
         step = max(1, int(math.ceil(math.sqrt(H * W / 2.5e5))))
         sample = x[::step, ::step]
@@ -771,19 +1144,85 @@ def _convolve(data, kernel, boundary, hdr_split, bright_k, bright_method, far, w
         thr = bright_k * max(p99, float(np.finfo(np.float32).tiny))
         # representable in float32 and float64, so that dim + bright = x exactly
         thr = float(np.float32(thr)) if math.isfinite(thr) and thr < 3e38 else math.inf
+        if auto and sample.size:
+            # the HDR precision rule's threshold estimated on the sample (its darkest pixel
+            # is no darker than the image's: checked on the exact statistics below)
+            s_min, s_sq, s_n = _sample_stats(sample, thr)
+            t_low = _threshold_for(tol_dim * s_min * wfloor, math.sqrt(s_sq / s_n), n_samples)
+    t_split = min(thr, t_low) if t_low > 0 else thr
 
     # ---- one pass over the image: checks, energy, split, dim image padded for the FFT
     t1 = time.perf_counter()
-    cdtype = np.result_type(dim_dtype, np.complex64)
+    dt = np.dtype(np.float32) if auto else dim_dtype
     Wf = shape[1] // 2 + 1
-    buf = _WORKSPACE.get("buf", (H, shape[1], C), dim_dtype)
     rowsum = np.empty(H)
     rowneg = np.empty(H, dtype=np.int64)
     rowbright = np.empty(H, dtype=np.int64)
-    _prepare(x, thr, buf, rowsum, rowneg, rowbright)
+    rowstat = np.empty((H, 4))
+
+    itype = np.int32 if x.dtype == np.float32 else np.int64
+    rowbits = np.empty((H, 2), dtype=itype)
+
+    def prepare(t, dtype):
+        b = _WORKSPACE.get("buf", (H, shape[1], C), dtype)
+        _prepare(x, x.view(itype), t, thr, b, rowsum, rowneg, rowbright, rowstat, rowbits)
+        return b
+
+    buf = prepare(t_split, dt)
     energy_in = float(rowsum.sum())
     if not math.isfinite(energy_in) or rowneg.any():
         raise UserError("image must be finite and non-negative (linear luminance)")
+    # ---- HDR precision rule (module docstring, step 2): the float32 dim pass's round-off
+    # bound must stay below tol_dim of the darkest lit pixel. If the P99 threshold does not
+    # give that, lower the threshold (more pixels to the exact bright pass) or run the dim
+    # pass in float64, whichever the cost model says is cheaper
+    bits = np.array([rowbits[:, 0].max(), rowbits[:, 1].min()], dtype=itype)
+    xmax, xmin_pos = (float(v) for v in bits.view(x.dtype))
+    floor = math.inf if bits[1] == np.iinfo(itype).max else xmin_pos * wfloor
+
+    def rms_now() -> float:
+        return math.sqrt(float(rowstat[:, 2].sum()) / (H * W * C))
+
+    rms = rms_now()
+    rule = "p99" if hdr_split else "no split"
+    if auto:
+        n0 = int(rowstat[:, 3].sum())  # bright values at the P99 threshold
+        if t_split < thr:  # lowered from the sample's estimate: confirm on exact statistics
+            rule = "lowered threshold"
+            cost_low = _bright_cost(int(rowbright.sum()), kh, kw, C, n_samples, True)
+            cost_f64 = _F64_DIM_EXTRA * C * n_samples + _bright_cost(n0, kh, kw, C,
+                                                                     n_samples, False)
+            ok = _per_floor(dim_error_bound(np.float32, min(t_split, xmax), rms, n_samples),
+                            floor) <= tol_dim
+            if not ok:  # the image has darker pixels than the sample: lower further
+                t_new = _threshold_for(tol_dim * floor, rms, n_samples)
+                if 0 < t_new < t_split:
+                    rowsq = np.empty(H)
+                    _clamp(buf, W, t_new, rowsq, rowbright)  # buf = min(x, t_new)
+                    rowstat[:, 2] = rowsq
+                    t_split, rms, ok = t_new, rms_now(), True
+                    cost_low = _bright_cost(int(rowbright.sum()), kh, kw, C, n_samples, True)
+            if ok and cost_low <= cost_f64:
+                thr = t_split
+            else:  # too many pixels between the thresholds (a bright sky): float64
+                dt = np.dtype(np.float64)
+                t_split = thr
+                buf = prepare(thr, dt)
+                rms = rms_now()
+                rule = ("p99" if hdr_split else "no split") + ", float64 dim pass"
+        elif _per_floor(dim_error_bound(np.float32, min(thr, xmax), rms, n_samples),
+                        floor) > tol_dim:  # (no split, or the sample saw no dark pixel)
+            dt = np.dtype(np.float64)
+            buf = prepare(thr, dt)
+            rule += ", float64 dim pass"
+    thr = t_split
+    dim_bound = _per_floor(dim_error_bound(dt, min(thr, xmax), rms, n_samples), floor)
+    info["dim_dtype"] = dt.name
+    info["hdr_rule"] = rule
+    info["dim_error_bound"] = dim_bound
+    info["darkest_lit_pixel"] = floor if math.isfinite(floor) else None
+    dim_dtype = dt
+    cdtype = np.result_type(dim_dtype, np.complex64)
     rows = np.nonzero(rowbright)[0]
     if rows.size:
         ry, bx = np.nonzero(np.any(x[rows] > thr, axis=-1))
@@ -799,7 +1238,7 @@ def _convolve(data, kernel, boundary, hdr_split, bright_k, bright_method, far, w
 
     # ---- dim pass: rows by real FFT, columns by complex FFT (zero rows padded there only)
     t1 = time.perf_counter()
-    key = (shape, dim_dtype.str, "hwc")
+    key = (shape, dim_dtype.str, "hwc", thr)
     spec = _WORKSPACE.get("spec", (shape[0], Wf, C), cdtype)
     if stimulus_cache is not None and key in stimulus_cache:
         spec[...] = stimulus_cache[key]
@@ -857,6 +1296,8 @@ def _convolve(data, kernel, boundary, hdr_split, bright_k, bright_method, far, w
             info["bright_dtype"] = "float64"
         _add_block_rows(r, blin, _axis_map(blin.shape[1], y0 - cy, H, boundary), x0)
     info["bright_method"] = method
+    info["hdr_error_bound"] = dim_bound + 2.0**-24 + (
+        (n_bright + 2) * 2.0**-24 if info.get("bright_dtype") == "float32" else 0.0)
     info["bright_seconds"] = time.perf_counter() - t2
 
     # ---- far pass (the wide glare tail)
@@ -871,14 +1312,15 @@ def _convolve(data, kernel, boundary, hdr_split, bright_k, bright_method, far, w
         veil = x.sum(axis=(0, 1), dtype=np.float64) * far.total / (H * W)
     elif far is not None and far.total > 0:
         far_method = "coarse"
-        x64 = np.moveaxis(x, -1, 0).astype(np.float64)
+        add = np.zeros((H, W * C))
         if n_bright and far.bright_decimate and far.bright_decimate != far.decimate:
-            dimx = np.minimum(x64, thr)
-            fp = far_pass(dimx, far, boundary, workers)
-            fp += far_pass(x64 - dimx, far, boundary, workers, decimate=far.bright_decimate)
+            # the dim image min(x, thr) on the coarse grid, the bright pixels (x − thr, from
+            # their list) on the finer bright grid, both interpolated into ``add``
+            far_pass_hwc(x, thr, None, far, boundary, workers, add, (H, W, C))
+            far_pass_hwc(None, thr, (ys, xs_, vals), far, boundary, workers, add, (H, W, C),
+                         decimate=far.bright_decimate)
         else:
-            fp = far_pass(x64, far, boundary, workers)
-        add = np.ascontiguousarray(np.moveaxis(fp, 0, -1)).reshape(H, W * C)
+            far_pass_hwc(x, math.inf, None, far, boundary, workers, add, (H, W, C))
     info["far_seconds"] = time.perf_counter() - t3
     info["far_method"] = far_method
 
