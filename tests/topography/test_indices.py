@@ -90,3 +90,27 @@ def test_srax_alone_needs_a_bowtie():
     assert classify(43.0, 0.1, 60.0, 5.0, ast_D=1.0) == "suspect"
     assert classify(43.0, 0.1, 60.0, 5.0) == "suspect"  # cylinder unknown: the cut-off as is
     assert classify(43.0, 2.0, 5.0, 5.0, ast_D=0.1) == "keratoconus"  # I-S > 1.8 D
+
+
+def _with_zone(surface, radius_fn):
+    """Give ``surface`` a measured zone of radius ``radius_fn(azimuth)`` (64 sectors)."""
+    az = (np.arange(64) + 0.5) * 2 * np.pi / 64
+    surface.meta = {"zone_azimuth_rad": az, "zone_radius_mm": radius_fn(az)}
+    return surface
+
+
+def test_indices_read_only_the_measured_zone():
+    """An upper lid hiding the 90 deg point at r = 3 mm: I-S is the mean of the 4 measured
+    superior points (closed form); hiding 3 of the 5 superior points, or a zone ending at
+    r = 1.8 mm (inside the 4 mm central-K ring), gives NaN and an "undetermined" class."""
+    P0, a = 44.0, 1.2
+    s = PrescribedAxial(lambda th, r: 337.5 / (P0 - a * np.sin(th) * r / 3.0))
+    sup = np.sin(np.deg2rad([30, 60, 90, 120, 150]))
+    _with_zone(s, lambda az: np.where(np.abs(az - np.pi / 2) < 0.3, 2.9, 4.5))
+    expect = a * (sup.mean() + sup[[0, 1, 3, 4]].mean())
+    assert ix.i_minus_s(s) == pytest.approx(expect, abs=1e-9)
+    assert ix.central_k(s) == pytest.approx(P0, abs=1e-9)  # its rings (r <= 2) are measured
+    _with_zone(s, lambda az: np.where(np.abs(az - np.pi / 2) < 0.6, 2.9, 4.5))  # 60-120 deg
+    assert np.isnan(ix.i_minus_s(s))
+    _with_zone(s, lambda az: np.full(az.shape, 1.8))
+    assert np.isnan(ix.central_k(s)) and np.isnan(ix.i_minus_s(s))

@@ -231,89 +231,137 @@ def _fit_or_refuse(**kw):
         return None
 
 
-_ONE_EDGE = pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
-    "finding: one ring edge (all points at rho = 0.2 mm) leaves the radial profile "
-    "unconstrained; the fit is accepted (0.8 um RMS error inside its own zone, Sim-K 8.5 D "
-    "for a 44 D cornea) instead of being refused"))
+#: the innermost 8 edges reach rho = 1.63-1.69 mm: the first set past the 3 mm Sim-K ring
+#: (edge 6 ends at 1.47 mm; device edges are 0.2 mm apart, edge 0 at rho = 0.2 mm)
+_FIRST_SIMK_EDGES = 8
 
 
-def _ring_case(n):
-    return pytest.param(n, marks=_ONE_EDGE if n == 1 else ())
-
-
-@pytest.mark.parametrize("n_rings", [_ring_case(n) for n in pick([1, 2, 4],
-                                                                 [1, 2, 3, 4, 5, 6, 8])])
-def test_few_central_rings_are_finite_and_accurate_where_measured(n_rings):
-    """Only the innermost 1–8 ring edges (128 meridians in both forms; 3–6 rings once
-    crashed in the exact-GCV error estimate, GCVSystem.posterior_var): a finite fit (or a clear refusal) that is
-    exact to 0.1 µm RMS inside its (small) measured zone."""
+@pytest.mark.parametrize("n_rings", pick([1, 2, 4, 8], [1, 2, 3, 4, 5, 6, 7, 8, 10]))
+def test_few_central_rings_refused_or_accurate_where_measured(n_rings):
+    """Only the innermost 1-10 ring edges (128 meridians; 3-6 rings once crashed in the
+    exact-GCV error estimate, GCVSystem.posterior_var): fewer than 3 edges, or data that do
+    not reach past the 3 mm Sim-K ring (r = 1.5 mm), are refused with a one-line UserError
+    naming the cause (one edge once gave Sim-K 8.5 D for a 44 D cornea); otherwise the fit is
+    exact to 0.1 um RMS inside its (small) measured zone and its Sim-K within 0.1 D."""
     rec = _fit_or_refuse(rings=np.arange(n_rings), meridians=128)
-    if rec is None:
+    if n_rings < _FIRST_SIMK_EDGES:
+        assert rec is None
+        with pytest.raises(UserError, match="ring edge|Sim-K zone"):
+            fit(TRUTH, rings=np.arange(n_rings), meridians=128)
         return
+    assert rec is not None
     _finite_info(rec)
-    assert rec.info["max_rho_mm"] < 2.0
+    assert 1.5 < rec.info["max_rho_mm"] < 2.2
     rms, _ = elevation_error_um(rec, TRUTH)
     assert rms < 0.1
+    k, kt = simk(rec.surface), simk(TRUTH)
+    assert k["reason"] is None
+    assert abs(k["k2_D"] - kt["k2_D"]) < 0.1 and abs(k["k1_D"] - kt["k1_D"]) < 0.1
 
 
-@pytest.mark.parametrize("meridians", [
-    128,
-    pytest.param(256, marks=pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
-        "finding: the same 4 spread rings on 256 meridians give fit_rms_um = 16 um for a "
-        "true 8 mm elevation error of 25 um (on 128 meridians: 1500 um for 57 um); the "
-        "estimate of a nearly singular fit is erratic and can be too small"))),
+@pytest.mark.parametrize("rings,meridians", [
+    ([0, 7, 15, 23], 128),  # once: fit_rms_um 1500 um for a true 57 um
+    ([0, 7, 15, 23], 256),  # once: fit_rms_um 16 um for a true 25 um (too small)
+    (list(range(0, 24, 4)), 256),  # 0.8 mm gaps: 6.5 um true error against a 3.4 um estimate
 ])
-def test_few_spread_rings_report_a_wide_uncertainty(full_fit, meridians):
-    """Four rings spread over the cornea (edges 0, 7, 15, 23): the radial gaps make the fit
-    nearly singular; it must be refused or report an error estimate at least as large as its
-    true elevation error over the central 8 mm (and wider than the full fit's)."""
-    rec = _fit_or_refuse(rings=np.array([0, 7, 15, 23]), meridians=meridians)
-    if rec is None:
-        return
+def test_widely_spread_rings_are_refused(rings, meridians):
+    """Ring edges with radial gaps wider than 1.5 knot spacings (0.75 mm at 0.5 mm knots)
+    leave the spline between them to its penalty: such fits were erratic (true error and
+    estimate off by 2-30x either way). They are refused, naming the gap."""
+    with pytest.raises(UserError, match=r"no ring edge between r = [\d.]+ and [\d.]+ mm"):
+        fit(TRUTH, rings=np.array(rings), meridians=meridians)
+
+
+@pytest.mark.parametrize("step,meridians", pick([(2, 128), (3, 256)],
+                                                [(2, 128), (2, 256), (3, 128), (3, 256)]))
+def test_gapped_rings_report_an_honest_wider_uncertainty(full_fit, step, meridians):
+    """Every 2nd or 3rd edge only (0.4 / 0.6 mm radial gaps, accepted): the true elevation
+    error over the central 8 mm is < 3x the fit's own estimate (its 3-sigma statement), and
+    the estimate is wider than the full fit's."""
+    rec = fit(TRUTH, rings=np.arange(0, 24, step), meridians=meridians)
     _finite_info(rec)
+    assert rec.info["fit_rms_zone_fraction"] == 1.0  # the data cover the whole 8 mm
     rms, _ = elevation_error_um(rec, TRUTH, measured_only=False)
-    assert rec.info["fit_rms_um"] >= rms
+    assert rms < 3.0 * rec.info["fit_rms_um"]
     assert rec.info["fit_rms_um"] > full_fit.info["fit_rms_um"]
 
 
-@pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
-    "finding: a fit to the innermost 2 ring edges (data to rho = 0.42 mm) reports "
-    "fit_rms_um = 0.011 um over the central 8 mm - 5x smaller than a full fit's - while "
-    "the extrapolated surface is 29 um RMS off there; the estimate does not widen"))
-def test_few_central_rings_uncertainty_covers_the_8mm_zone(full_fit):
-    """fit_rms_um is documented as the RMS over the central 8 mm: with data only near the
-    centre it must widen (≥ the true 8 mm error and ≥ the full fit's), or the fit is refused."""
-    rec = _fit_or_refuse(rings=np.arange(2), meridians=128)
-    if rec is None:
-        return
-    rms, _ = elevation_error_um(rec, TRUTH, measured_only=False)
-    assert rec.info["fit_rms_um"] >= rms
-    assert rec.info["fit_rms_um"] > full_fit.info["fit_rms_um"]
+def test_few_central_rings_uncertainty_is_quoted_over_the_measured_zone(full_fit):
+    """With data only near the centre the 8 mm error cannot be estimated: 2 edges (data to
+    rho = 0.42 mm, once reported 0.011 um while the extrapolation was 29 um off) are refused;
+    10 edges (to rho = 2.1 mm) quote fit_rms_um over the measured part of the 8 mm zone only,
+    say so (fit_rms_zone, fit_rms_zone_fraction = the measured disc's share of the zone, about
+    (2.1 / 4)^2), and the true error there is < 3x the estimate."""
+    assert _fit_or_refuse(rings=np.arange(2), meridians=128) is None
+    rec = fit(TRUTH, rings=np.arange(10), meridians=128)
+    assert "measured" in rec.info["fit_rms_zone"]
+    r_zone = rec.info["measured_radius_mm"]["max"]
+    assert 2.0 < r_zone < 2.2
+    assert rec.info["fit_rms_zone_fraction"] == pytest.approx((r_zone / 4.0) ** 2, abs=0.06)
+    rms, _ = elevation_error_um(rec, TRUTH, measured_only=True)
+    assert rms < 3.0 * rec.info["fit_rms_um"]
+    # the extrapolated rest is far worse than the quoted figure: hence not quoted
+    rms_all, _ = elevation_error_um(rec, TRUTH, measured_only=False)
+    assert rms_all > 10 * rec.info["fit_rms_um"]
 
 
-@pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
-    "finding: simk() evaluates the 3 mm ring even when the measured zone ends at "
-    "rho = 0.42 mm (2 ring edges): it returns K2 = 42.9 D for a 44.2 D cornea, "
-    "extrapolated by the spline, with no NaN and no error"))
-def test_simk_outside_the_measured_zone_is_flagged():
-    """Sim-K needs the 3 mm ring: on a surface measured only to ρ ≈ 0.4 mm it must be NaN
-    (or refused with a UserError), not an extrapolated number."""
-    rec = _fit_or_refuse(rings=np.arange(2), meridians=128)
-    if rec is None:
-        return
-    assert not np.any(inside_zone(rec.surface, np.array([1.5]), np.array([0.0])))
-    try:
-        k = simk(rec.surface)
-    except UserError:
-        return
-    assert not math.isfinite(k["k2_D"])
+def _with_zone(surface, r_mm):
+    """A copy of ``surface`` whose measured zone is the disc of radius ``r_mm``."""
+    import copy
+
+    s = copy.copy(surface)
+    az = (np.arange(64) + 0.5) * 2 * np.pi / 64
+    s.meta = {**surface.meta, "zone_azimuth_rad": az, "zone_radius_mm": np.full(64, r_mm)}
+    s.domain_radius_mm = r_mm
+    return s
+
+
+def test_simk_outside_the_measured_zone_is_flagged(full_fit):
+    """Sim-K needs each meridian measured on at least one side: on the full fit cut to a measured
+    zone of rho = 0.42 mm (what 2 edges gave; simk() once extrapolated K2 = 42.9 D for a
+    44.2 D cornea) every Sim-K is NaN with a reason; cut to 2.0 mm, the 3 mm Sim-K is the
+    full fit's while the 5 and 7 mm zones, central K (2-4 mm rings) and I-S (r = 3 mm) are NaN
+    with reasons, the classification "undetermined", and the JSON output null, not a number."""
+    import json
+
+    from vrr_clinic.cliutil import _clean
+    from vrr_clinic.topography.indices import summarize
+
+    small = _with_zone(full_fit.surface, 0.42)
+    for zone in (3.0, 5.0, 7.0):
+        k = simk(small, zone)
+        assert all(not math.isfinite(k[key]) for key in ("k1_D", "k2_D", "cyl_D", "k2_axis_deg"))
+        assert "not measured" in k["reason"] and "\n" not in k["reason"]
+    mid = _with_zone(full_fit.surface, 2.0)
+    k3, kf = simk(mid), simk(full_fit.surface)
+    assert k3["reason"] is None and kf["reason"] is None
+    assert k3["k2_D"] == pytest.approx(kf["k2_D"], abs=1e-9)
+    assert abs(k3["k2_D"] - simk(TRUTH)["k2_D"]) < 0.05
+    s = summarize(mid)
+    assert set(s["unmeasured"]) == {"simk_5mm", "simk_7mm", "i_s_D"}
+    assert math.isfinite(s["indices"]["central_k_D"])  # the 2-4 mm rings end at r = 2.0
+    assert not math.isfinite(s["indices"]["i_s_D"])
+    assert s["classification"] == "undetermined"
+    out = json.loads(json.dumps(_clean(s)))
+    assert out["simk_7mm"]["k2_D"] is None and out["simk"]["k2_D"] == pytest.approx(k3["k2_D"])
+    # a lid hiding the upper half: each meridian is read on its lower semi-meridian alone
+    half = _with_zone(full_fit.surface, 4.0)
+    az = half.meta["zone_azimuth_rad"]
+    half.meta["zone_radius_mm"] = np.where(az < np.pi, 1.0, 4.0)
+    kh = simk(half)
+    assert kh["reason"] is None and kh["ring_coverage"] == pytest.approx(0.5, abs=0.02)
+    assert abs(kh["k2_D"] - kf["k2_D"]) < 0.05  # a biconic: both halves alike
+    # two opposite quadrants hidden: meridians 0-90 deg have neither side measured
+    half.meta["zone_radius_mm"] = np.where((az % np.pi) < np.pi / 2, 1.0, 4.0)
+    assert "of its meridians on neither side" in simk(half)["reason"]
 
 
 @pytest.mark.parametrize("hidden", pick(["upper-half"], ["upper-half", "upper-lid", "quadrant"]))
 def test_half_hidden_cornea(full_fit, hidden):
     """Lids hiding the upper half (or the part above y = 1 mm, or one quadrant): finite, exact
-    to 0.15 µm RMS in the visible part, a wider error estimate than the full fit's, and the
-    hidden part outside the measured zone (maps are NaN there, not extrapolated)."""
+    to 0.15 µm RMS in the visible part and within 3x the error estimate quoted over that
+    part, and the hidden part outside the measured zone (maps are NaN there, not
+    extrapolated)."""
     keep = {
         "upper-half": lambda p: p[1] < 0.0,
         "upper-lid": lambda p: p[1] < 1.0,
@@ -325,7 +373,14 @@ def test_half_hidden_cornea(full_fit, hidden):
     _finite_info(rec)
     rms, _ = elevation_error_um(rec, TRUTH)
     assert rms < 0.15
-    assert rec.info["fit_rms_um"] >= full_fit.info["fit_rms_um"]
+    # the estimate is quoted over the visible part only, and says how much of the 8 mm that
+    # is: the disc's share outside the lid (closed form: a half, 1 - segment above y = 1 mm
+    # = 0.657, three quarters); the true error there is within 3x it
+    assert rms < 3.0 * rec.info["fit_rms_um"]
+    share = {"upper-half": 0.5, "quadrant": 0.75,
+             "upper-lid": 1 - (16 * math.acos(0.25) - math.sqrt(15)) / (16 * math.pi)}[hidden]
+    assert rec.info["fit_rms_zone_fraction"] == pytest.approx(share, abs=0.08)
+    assert full_fit.info["fit_rms_zone_fraction"] == 1.0
     # a point well inside the hidden part is outside the measured zone
     probe = {"upper-half": (0.0, 3.0), "upper-lid": (0.0, 3.5), "quadrant": (2.1, 2.1)}[hidden]
     assert not inside_zone(rec.surface, np.array([probe[0]]), np.array([probe[1]]))[0]

@@ -25,6 +25,8 @@ def _result_keys(summary: dict, fit_rms_um: float, rings: int, seconds: float, *
         "simk_5mm": summary["simk_5mm"],
         "simk_7mm": summary["simk_7mm"],
         "cone_apex": summary["cone_apex"],
+        # zones the data do not cover: their numbers are null, with the reason here
+        "unmeasured": summary.get("unmeasured", {}),
     }
     out.update(extra)
     return out

@@ -14,7 +14,11 @@ Rabinowitz & Rasheed 1999), all on the axial power map (337.5 / R_ax):
 * classification: "keratoconus" if KISA% >= 100 or I-S > 1.8 D or (central K > 48.7 D and
   I-S > 1.4 D); "suspect" if any of central K > 47.2 D, I-S > 1.4 D, SRAX > 21 deg (only
   when the Sim-K cylinder is >= 0.5 D: without a bowtie SRAX is undefined), KISA% >= 60;
-  otherwise "normal".
+  otherwise "normal"; "undetermined" (in :func:`summarize`) when central K or I-S is not
+  measured.
+
+Every number is read only inside the surface's measured zone (``reconstruct.inside_zone``):
+a zone the data do not cover gives NaN, never an extrapolated value.
 """
 
 from __future__ import annotations
@@ -99,23 +103,41 @@ def fit_conic(surface=None, *, x=None, y=None, z=None, zone_mm: float = 8.0,
             "rms_um": float(np.sqrt(np.mean((out.fun / w) ** 2)) * 1000)}
 
 
+def _measured_power(surface, x, y) -> np.ndarray:
+    """Axial power, NaN outside the surface's measured zone (no extrapolated indices)."""
+    from .reconstruct import inside_zone
+
+    return np.where(inside_zone(surface, x, y), axial_power(surface, x, y), np.nan)
+
+
 def central_k(surface, n_theta: int = 256) -> float:
+    """Mean axial power on the 2, 3 and 4 mm rings; NaN unless all of them are measured."""
     t = np.arange(n_theta) * 2 * np.pi / n_theta
-    vals = [axial_power(surface, r * np.cos(t), r * np.sin(t)) for r in (1.0, 1.5, 2.0)]
-    return float(np.nanmean(np.concatenate(vals)))
+    vals = np.concatenate([_measured_power(surface, r * np.cos(t), r * np.sin(t))
+                           for r in (1.0, 1.5, 2.0)])
+    return float(np.mean(vals)) if np.isfinite(vals).all() else float("nan")
 
 
 def i_minus_s(surface, r_mm: float = 3.0) -> float:
+    """Inferior minus superior axial power 3 mm from the apex: the mean of the measured points
+    on each side, NaN unless at least 3 of the 5 on each side are measured (an upper lid
+    commonly hides the 90 deg point; a side mostly hidden is not measured)."""
     inf = np.deg2rad([210, 240, 270, 300, 330])
     sup = np.deg2rad([30, 60, 90, 120, 150])
-    pi = axial_power(surface, r_mm * np.cos(inf), r_mm * np.sin(inf))
-    ps = axial_power(surface, r_mm * np.cos(sup), r_mm * np.sin(sup))
+    pi = _measured_power(surface, r_mm * np.cos(inf), r_mm * np.sin(inf))
+    ps = _measured_power(surface, r_mm * np.cos(sup), r_mm * np.sin(sup))
+    if min(np.isfinite(pi).sum(), np.isfinite(ps).sum()) < I_S_MIN_POINTS:
+        return float("nan")
     return float(np.nanmean(pi) - np.nanmean(ps))
+
+
+#: fewest measured points (of 5) on each side for I-S
+I_S_MIN_POINTS = 3
 
 
 def srax(surface, r_mm: float = 1.5, step_deg: float = 1.0) -> float:
     t = np.arange(0, 360, step_deg)
-    p = axial_power(surface, r_mm * np.cos(np.deg2rad(t)), r_mm * np.sin(np.deg2rad(t)))
+    p = _measured_power(surface, r_mm * np.cos(np.deg2rad(t)), r_mm * np.sin(np.deg2rad(t)))
     if np.sum(np.isfinite(p)) < t.size // 2:
         return float("nan")
     # the two lobes of the bowtie: the steepest semi-meridian, and the steepest one at least
@@ -139,8 +161,13 @@ def cone_apex(surface, r_max_mm: float = 3.5, step_mm: float = 0.05) -> dict:
 
     g = np.arange(-r_max_mm, r_max_mm + 1e-9, step_mm)
     X, Y = np.meshgrid(g, g)
+    from .reconstruct import inside_zone
+
     T = tangential_power(surface, X, Y)
-    T = np.where((np.hypot(X, Y) <= r_max_mm) & np.isfinite(T), T, -np.inf)
+    T = np.where((np.hypot(X, Y) <= r_max_mm) & np.isfinite(T) & inside_zone(surface, X, Y),
+                 T, -np.inf)
+    if not np.isfinite(T).any():
+        return {"x_mm": float("nan"), "y_mm": float("nan"), "tangential_D": float("nan")}
     j, i = np.unravel_index(int(np.argmax(T)), T.shape)
 
     def refine(fm, f0, fp):
@@ -195,6 +222,17 @@ def summarize(surface, conic_zone_mm: float = 8.0) -> dict:
     sr = srax(surface)
     ks = kisa(ck, i_s, sk["cyl_D"], sr)
     keys = ("k1_D", "k1_axis_deg", "k2_D", "k2_axis_deg", "cyl_D")
+    # zones the data do not cover get NaN (JSON null) and a reason here, not an extrapolation
+    unmeasured = {name: s["reason"] for name, s in
+                  (("simk", sk), ("simk_5mm", sk5), ("simk_7mm", sk7)) if s["reason"]}
+    for name, v, need in (("central_k_D", ck, "the 2-4 mm rings"),
+                          ("i_s_D", i_s, "3 of the 5 inferior and of the 5 superior "
+                           "r = 3 mm points")):
+        if not np.isfinite(v):
+            unmeasured[name] = f"not measured: needs {need} inside the measured zone"
+    cls = classify(ck, i_s, sr, ks, sk["cyl_D"])
+    if not (np.isfinite(ck) and np.isfinite(i_s)):
+        cls = "undetermined"  # the keratoconus criteria need central K and I-S
     return {
         "simk": {k: sk[k] for k in keys},
         "simk_5mm": {k: sk5[k] for k in keys},
@@ -203,6 +241,7 @@ def summarize(surface, conic_zone_mm: float = 8.0) -> dict:
         "asphericity_Q": cf["asphericity_Q"],
         "conic_zone_mm": conic_zone_mm,
         "indices": {"central_k_D": ck, "i_s_D": i_s, "srax_deg": sr, "kisa_pct": ks},
-        "classification": classify(ck, i_s, sr, ks, sk["cyl_D"]),
+        "classification": cls,
         "cone_apex": cone_apex(surface),
+        "unmeasured": unmeasured,
     }

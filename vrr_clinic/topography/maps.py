@@ -127,32 +127,90 @@ def meridian_power(surface, phi_deg, r_mm: float) -> np.ndarray:
     return 0.5 * (axial_power(surface, x, y) + axial_power(surface, -x, -y))
 
 
+def _ring_inside(surface, phi_rad, r_mm: float) -> np.ndarray:
+    from .reconstruct import inside_zone
+
+    return inside_zone(surface, r_mm * np.cos(phi_rad), r_mm * np.sin(phi_rad))
+
+
+def ring_unmeasured(surface, r_mm: float, n: int = 360) -> str | None:
+    """None when every meridian of the ring of radius ``r_mm`` has at least one of its two
+    semi-meridians inside the surface's measured zone
+    (:func:`~vrr_clinic.topography.reconstruct.inside_zone`; surfaces without one count as
+    measured everywhere), else a one-line reason."""
+    t = np.arange(n) * 2 * np.pi / n
+    inside = _ring_inside(surface, t, r_mm)
+    half = n // 2
+    meridian_ok = inside[:half] | inside[half:2 * half]
+    if meridian_ok.all():
+        return None
+    frac = float(inside.mean())
+    if frac == 0.0:
+        return f"not measured: the data do not reach r = {r_mm:g} mm"
+    return (f"not measured: only {100 * frac:.0f} % of the r = {r_mm:g} mm ring lies inside "
+            f"the measured zone ({100 * (1 - meridian_ok.mean()):.0f} % of its meridians on "
+            "neither side)")
+
+
+def measured_meridian_power(surface, phi_deg, r_mm: float) -> np.ndarray:
+    """As :func:`meridian_power`, from measured points only: the mean of the semi-meridians
+    phi and phi + 180 that lie inside the measured zone (one alone when a lid hides the
+    other), NaN when neither does."""
+    phi = np.deg2rad(np.asarray(phi_deg, float))
+    x = r_mm * np.cos(phi)
+    y = r_mm * np.sin(phi)
+    ia, ib = _ring_inside(surface, phi, r_mm), _ring_inside(surface, phi + np.pi, r_mm)
+    pa, pb = axial_power(surface, x, y), axial_power(surface, -x, -y)
+    both = 0.5 * (pa + pb)
+    return np.where(ia & ib, both, np.where(ia, pa, np.where(ib, pb, np.nan)))
+
+
+def _no_simk(zone_mm: float, reason: str) -> dict:
+    return {"k1_D": np.nan, "k1_axis_deg": np.nan, "k2_D": np.nan, "k2_axis_deg": np.nan,
+            "cyl_D": np.nan, "zone_mm": zone_mm, "reason": reason, "ring_coverage": np.nan}
+
+
 def simk(surface, zone_mm: float = 3.0, step_deg: float = 1.0) -> dict:
     """Sim-K on the ring of diameter ``zone_mm``: K2 = steepest meridian (power averaged over
-    its two semi-meridians), K1 = the meridian 90 deg away; axes 0-180 TABO."""
+    its two semi-meridians), K1 = the meridian 90 deg away; axes 0-180 TABO.
+
+    Only measured points count (a reconstruction's ``inside_zone``): a meridian with one
+    semi-meridian hidden (e.g. by a lid) uses the other alone; when some meridian has neither
+    side measured, every value is NaN and ``reason`` says why (an extrapolated spline is not
+    a measurement); otherwise ``reason`` is None. ``ring_coverage``: the measured fraction
+    of the ring."""
     from scipy.optimize import minimize_scalar
 
     r = zone_mm / 2.0
+    why = ring_unmeasured(surface, r)
+    if why is not None:
+        return _no_simk(zone_mm, f"{zone_mm:g} mm Sim-K {why}")
+    cover = float(_ring_inside(surface, np.arange(360) * np.pi / 180, r).mean())
     phis = np.arange(0.0, 180.0, step_deg)
-    m = meridian_power(surface, phis, r)
+    m = measured_meridian_power(surface, phis, r)
     if not np.all(np.isfinite(m)):
         ok = np.isfinite(m)
         if ok.sum() < 10:
-            return {"k1_D": np.nan, "k1_axis_deg": np.nan, "k2_D": np.nan,
-                    "k2_axis_deg": np.nan, "cyl_D": np.nan, "zone_mm": zone_mm}
+            return _no_simk(zone_mm, f"{zone_mm:g} mm Sim-K: axial power not finite on the "
+                            "ring")
         m = np.where(ok, m, -np.inf)
     k = int(np.argmax(m))
-    res = minimize_scalar(lambda p: -float(meridian_power(surface, p, r)),
-                          bounds=(phis[k] - step_deg, phis[k] + step_deg), method="bounded",
-                          options={"xatol": 1e-3})
+    def mp(p):
+        v = float(measured_meridian_power(surface, np.array([p]), r)[0])
+        return v if np.isfinite(v) else -np.inf
+
+    res = minimize_scalar(lambda p: -mp(p), bounds=(phis[k] - step_deg, phis[k] + step_deg),
+                          method="bounded", options={"xatol": 1e-3})
     ax2 = float(res.x) % 180.0
-    k2 = float(meridian_power(surface, ax2, r))
+    k2 = mp(ax2)
     if not np.isfinite(k2) or k2 < m[k]:
         ax2, k2 = float(phis[k]), float(m[k])
     ax1 = (ax2 + 90.0) % 180.0
-    k1 = float(meridian_power(surface, ax1, r))
+    k1 = mp(ax1)
+    if not np.isfinite(k1):
+        return _no_simk(zone_mm, f"{zone_mm:g} mm Sim-K: the K1 meridian is not measured")
     return {"k1_D": k1, "k1_axis_deg": ax1, "k2_D": k2, "k2_axis_deg": ax2,
-            "cyl_D": k2 - k1, "zone_mm": zone_mm}
+            "cyl_D": k2 - k1, "zone_mm": zone_mm, "reason": None, "ring_coverage": cover}
 
 
 # --------------------------------------------------------------------------------------------

@@ -24,7 +24,12 @@ Method (Halstead, Barsky, Klein & Mandell, SIGGRAPH 1996), in the device frame o
 Robustness: points whose slope residual exceeds ``reject_sigma`` robust standard deviations
 (MAD) are dropped (wrong ring numbers, lashes).
 
-Error estimate: ``fit_rms_um`` is the RMS over the central 8 mm of the propagated elevation
+Refusals (one-line ``UserError``): fewer than 3 usable ring edges, data that nowhere reach
+beyond r = 1.5 mm (the 3 mm Sim-K ring), or a radial gap between detected edges wider than
+1.5 knot spacings (the surface there would be set by the penalty, not by data).
+
+Error estimate: ``fit_rms_um`` is the RMS over the *measured part* of the central 8 mm
+(``fit_rms_zone_fraction`` says how much of the 8 mm that is) of the propagated elevation
 standard deviation of the linear-Gaussian model at the converged solution (noise scale
 estimated from the slope residuals, the GCV weight, the Bayesian covariance
 sigma^2 (A'WA + lambda P)^{-1}); ``slope_rms_mrad`` is the RMS slope residual.
@@ -247,6 +252,7 @@ def _reconstruct(device, edges, *, knots_mm, max_iter, tol_mm, lam, reject_sigma
         if base == "biconic" or bic > 0:
             st = cand
     bs, P, ok = st["base"], st["P"], st["ok"]
+    _check_determined(P, ok & keep, edges.ring, min(knots_mm))
     R, Q = bs.mean_conic()
     base_info = {"fitted": st["free"], **bs.describe()}
     if bic is not None:
@@ -331,12 +337,14 @@ def _reconstruct(device, edges, *, knots_mm, max_iter, tol_mm, lam, reject_sigma
     slope_rms = float(np.sqrt(np.mean(rs**2)))
     edf = sysg.gcv(info_level["lambda"])[2] if sysg is not None else 0.0
     sigma2 = float(np.sum(rs**2 * w_all[good]) / max(good.sum() - edf, 1))
-    zone = measured_zone(P[0][good], P[1][good], zone_sectors)
+    # azimuthal sampling: each meridian gives at most one point per edge
+    n_az = int(np.bincount(edges.ring[good]).max()) if good.any() else None
+    zone = measured_zone(P[0][good], P[1][good], zone_sectors, n_azimuths=n_az)
     surf.meta.update({"zone_azimuth_rad": zone[0], "zone_radius_mm": zone[1]})
     surf.domain_radius_mm = float(np.max(zone[1]))
-    fit_um = np.nan
+    fit_um, fit_cover = np.nan, 0.0
     if sysg is not None:
-        fit_um = _elevation_sd_um(surf, sysg, info_level["lambda"], sigma2)
+        fit_um, fit_cover = _elevation_sd_um(surf, sysg, info_level["lambda"], sigma2)
     info = {
         "levels": history,
         "n_points": int(edges.n),
@@ -344,6 +352,11 @@ def _reconstruct(device, edges, *, knots_mm, max_iter, tol_mm, lam, reject_sigma
         "n_rejected": int((~keep).sum()),
         "slope_rms_mrad": slope_rms * 1000,
         "fit_rms_um": fit_um,
+        # fit_rms_um is quoted over the measured part of the central 8 mm only (outside the
+        # measured zone nothing is reported: maps and Sim-K are NaN there)
+        "fit_rms_zone": "measured part of the central 8 mm",
+        "fit_rms_zone_fraction": fit_cover,
+        "measured_radius_mm": {"min": float(np.min(zone[1])), "max": float(np.max(zone[1]))},
         "base_radius_mm": R,
         "base_Q": Q,
         "base": {"kind": base, **base_info},
@@ -353,27 +366,86 @@ def _reconstruct(device, edges, *, knots_mm, max_iter, tol_mm, lam, reject_sigma
     return Reconstruction(surf, info)
 
 
+#: Sim-K is read on the 3 mm ring: data must reach beyond r = 1.5 mm somewhere
+MIN_COVERAGE_RADIUS_MM = 1.5
+#: fewest distinct ring edges that determine a radial profile (curvature and asphericity)
+MIN_EDGES = 3
+#: widest radial gap between detected ring edges, in knot spacings of the finest level
+MAX_GAP_KNOTS = 1.5
+
+
+def _check_determined(P, good, ring, h_min_mm: float) -> None:
+    """Refuse (one-line UserError) fits the ring edges cannot determine: fewer than
+    ``MIN_EDGES`` distinct edges, data that nowhere reach the 3 mm Sim-K ring, or a radial gap
+    between detected edges (over all meridians) wider than 1.5 knot spacings -- there the
+    spline is set by its penalty alone, not by data, and its error is not estimable."""
+    from vrr_clinic.errors import UserError
+
+    rho = np.hypot(P[0], P[1])[good]
+    rg = ring[good]
+    edges, counts = np.unique(rg, return_counts=True)
+    edges = edges[counts >= 8]  # an edge counts once seen on at least 8 points
+    if edges.size < MIN_EDGES:
+        raise UserError(f"only {edges.size} ring edge(s) usable; at least {MIN_EDGES} are "
+                        "needed to determine the corneal profile")
+    zone = measured_zone(P[0][good], P[1][good])[1]
+    if zone.max() < MIN_COVERAGE_RADIUS_MM:
+        raise UserError(f"ring data reach only r = {zone.max():.2f} mm; the 3 mm Sim-K zone "
+                        f"needs data beyond r = {MIN_COVERAGE_RADIUS_MM:g} mm")
+    # radial coverage: union of the edges' radius intervals (the centre, inside the first
+    # edge, is pinned by the apex constraint and not checked)
+    lo = np.array([rho[rg == e].min() for e in edges])
+    hi = np.array([rho[rg == e].max() for e in edges])
+    o = np.argsort(lo)
+    reach, gap, at = hi[o[0]], 0.0, (0.0, 0.0)
+    for a, b in zip(lo[o], hi[o], strict=True):
+        if a - reach > gap:
+            gap, at = a - reach, (reach, a)
+        reach = max(reach, b)
+    # measured (Biconic, 0.25 px noise): 0.6 mm gaps with 0.5 mm knots still give <= 1 um
+    # error within 1.3x of the estimate; 0.8 mm gaps 6.5 um against an estimate of 3.4 um
+    max_gap = MAX_GAP_KNOTS * h_min_mm
+    if gap > max_gap:
+        raise UserError(f"no ring edge between r = {at[0]:.2f} and {at[1]:.2f} mm (a "
+                        f"{gap:.2f} mm gap, at most {max_gap:.2f} mm with {h_min_mm:g} mm "
+                        "knots): the surface there is not determined")
+
+
 def _elevation_sd_um(surf: SplineHeight, sysg: CholeskyGCV, lam: float, sigma2: float,
-                     zone_mm: float = 8.0) -> float:
-    """RMS over the central zone of the posterior SD of the height relative to piston and
-    tilt is not separated here: the apex constraint fixes piston, so this is the SD of the
-    height at each point (um)."""
+                     zone_mm: float = 8.0) -> tuple[float, float]:
+    """RMS of the posterior SD of the height (um) over the *measured* part of the central
+    zone (the apex constraint fixes piston, so this is the SD of the height at each point),
+    and the fraction of the zone that is measured. Outside the measured zone the surface is
+    an extrapolation whose error the linear model cannot bound, so nothing is quoted there."""
     g = np.linspace(-zone_mm / 2, zone_mm / 2, 17)
     X, Y = np.meshgrid(g, g)
-    inside = np.hypot(X, Y) <= zone_mm / 2
+    in_zone = np.hypot(X, Y) <= zone_mm / 2
+    inside = in_zone & inside_zone(surf, X, Y)
+    if not inside.any():
+        return float("nan"), 0.0
     ny, nx = surf.coeffs.shape
     B = tensor_design(X[inside], Y[inside], surf.x0_mm, surf.y0_mm, surf.h_mm, nx, ny).toarray()
     var = sysg.posterior_var(lam, B, sigma2)
-    return float(np.sqrt(np.mean(np.maximum(var, 0))) * 1000)
+    return (float(np.sqrt(np.mean(np.maximum(var, 0))) * 1000),
+            float(inside.sum() / in_zone.sum()))
 
 
-def measured_zone(x, y, sectors: int = 64) -> tuple[np.ndarray, np.ndarray]:
-    """Outer boundary of the measured zone: per azimuth sector, the largest point radius."""
+def measured_zone(x, y, sectors: int = 64, n_azimuths: int | None = None
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """Outer boundary of the measured zone: per azimuth sector, the largest point radius.
+
+    ``n_azimuths``: how many azimuths the data sample (meridians; e.g. the most points on
+    one ring edge). When that is coarser than the sectors (fewer than ~1.5 per sector), a
+    sector can catch only inner points of a fully measured meridian fan; the per-sector
+    maximum is then taken over the neighbouring sectors within the sampling spacing."""
     phi = np.mod(np.arctan2(y, x), 2 * np.pi)
     r = np.hypot(x, y)
     k = np.minimum((phi / (2 * np.pi) * sectors).astype(int), sectors - 1)
     rmax = np.zeros(sectors)
     np.maximum.at(rmax, k, r)
+    half = max(0, int(np.ceil(1.5 * sectors / n_azimuths)) - 1) if n_azimuths else 0
+    if half:
+        rmax = np.max([np.roll(rmax, j) for j in range(-half, half + 1)], axis=0)
     if np.any(rmax == 0):  # empty sectors: borrow the neighbours' minimum
         filled = rmax.copy()
         for i in np.flatnonzero(rmax == 0):
