@@ -286,8 +286,8 @@ def _patient_story(td: Path, layout, rec, res, stages, quality, sections, dpi):
                 key.append(f"corrected <b>{c['snellen']}</b> (logMAR {c['logmar']:+.2f})")
         sk = summ.get("simk") or {}
         if sk:
-            key.append(f"Sim-K {sk['k1_D']:.2f} / {sk['k2_D']:.2f} D, cylinder "
-                       f"{sk['cyl_D']:.2f} D at {sk['k2_axis_deg']:.0f} deg")
+            key.append(f"Sim-K {_fmt(sk.get('k1_D'))} / {_fmt(sk.get('k2_D'))} D, cylinder "
+                       f"{_fmt(sk.get('cyl_D'))} D at {_fmt(sk.get('k2_axis_deg'), '.0f')} deg")
         if key:
             story.append(P("; ".join(key) + "."))
         st_rows = [["Stage", "Status", "Seconds", "Cached", "Note"]]
@@ -344,6 +344,11 @@ def _patient_story(td: Path, layout, rec, res, stages, quality, sections, dpi):
             if is_ok(unc) and unc.get("p_keratoconus") is not None:
                 txt += f" Posterior probability of keratoconus {unc['p_keratoconus']:.2f}."
             story.append(P(txt))
+            unmeasured = summ.get("unmeasured") or {}
+            if unmeasured:
+                story.append(P("Not reported (outside the measured zone, never extrapolated): "
+                               + "; ".join(f"{_esc(str(k))}: {_esc(str(v))}"
+                                           for k, v in unmeasured.items()) + ".", doc.small))
             if not is_ok(unc):
                 story.append(_unavailable_par(doc, "95 % intervals (MCMC uncertainty)", unc))
             else:

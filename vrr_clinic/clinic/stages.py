@@ -188,7 +188,7 @@ def stage_topography(topo_kind: str, topo_file: str, topo_format: str, device: s
             except (TypeError, KeyError, AttributeError) as exc:
                 unc = unavailable(f"uncertainty stage: unexpected interface ({exc})")
     keys = ("simk", "simk_5mm", "simk_7mm", "apex_radius_mm", "asphericity_Q", "indices",
-            "classification", "fit_rms_um", "rings_detected", "points", "method")
+            "classification", "fit_rms_um", "rings_detected", "points", "method", "unmeasured")
     summ = {k: summary[k] for k in keys if k in summary}
     maps = _maps_arrays(surface, float(knobs["map_step_mm"]))
     return {"status": "ok", "summary": summ, "surface": surface, "maps": maps,
