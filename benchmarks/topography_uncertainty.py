@@ -2,12 +2,14 @@
 
     python benchmarks/topography_uncertainty.py [--eyes 50] [--parts coverage,spread,sharp,quality]
         [--meridians 256] [--quality standard] [--out /tmp/topo_unc.json] [--seed 0]
-        [--spread-modes noise,known,exam] [--spread-eyes 1,2,0] [--repeats 8]
+        [--spread-modes noise,known,exam] [--spread-eyes 1,2,0] [--repeats 8] [--repeat-start 0]
 
 * coverage: N synthetic corneas of all kinds (normal, toric, keratoconic, post-LASIK,
   irregular) with random decentration, tilt, working-distance offset and camera-scale error
   drawn from the prior, edge noise 0.15-0.35 px; fraction of 95 % intervals holding the truth
   (K1, K2, K2 axis where cyl >= 0.5 D, elevation at 40 points per eye); run time, ESS.
+* spread_linear: the same spread from many (``--repeats``, e.g. 128) noise draws through the
+  linearised estimator (cheap; validated against the full pipeline on the shared draws).
 * spread: reported SD of K2 vs the spread of the estimate over repeated noise draws (and,
   ``--spread-modes``, with the nuisances known, or re-drawn each repeat like a new exam).
 * ``--seed``: the coverage eye set (0 = the set the interval rule was developed on; any other
@@ -75,7 +77,7 @@ def part_coverage(dev, n_eyes, meridians, quality, seed=0, knots_mm=(1.2, 0.5)):
 
 
 def part_spread(dev, meridians, quality, repeats=8, eyes=(1, 2, 0), modes=("noise",),
-                knots_mm=(1.2, 0.5)):
+                knots_mm=(1.2, 0.5), repeat_start=0):
     """Reported K2 SD against the spread of the K2 estimate over repeated measurements.
 
     ``modes``: "noise" -- new edge noise each repeat, the eye's nuisances (working-distance
@@ -84,7 +86,12 @@ def part_spread(dev, meridians, quality, repeats=8, eyes=(1, 2, 0), modes=("nois
     told the nuisances (priors 1e-6 of the standard SD, centred on the truth by re-drawing
     the eye with zero offsets), so SD and spread measure the same thing; "exam" -- each
     repeat a new exam: new edge noise *and* new nuisances from their prior (what the standard
-    posterior SD describes)."""
+    posterior SD describes).
+
+    ``repeat_start``: first repeat index (noise seed 100 + r, MCMC seed r), so that several
+    runs can be pooled. Each row keeps its per-repeat estimates and SDs (``estimates_k2_D``,
+    ``sds_k2_D``) and the ratio's approximate 1-sigma relative error from the spread's
+    sampling error, 1 / sqrt(2 (R - 1))."""
     from dataclasses import replace
 
     from vrr_clinic.topography.uncertainty_model import NuisancePrior
@@ -102,7 +109,7 @@ def part_spread(dev, meridians, quality, repeats=8, eyes=(1, 2, 0), modes=("nois
                     working_distance_sd_mm=1e-6 * std.working_distance_sd_mm,
                     camera_scale_sd=1e-6 * std.camera_scale_sd)
             est, sd, t = [], [], []
-            for r in range(repeats):
+            for r in range(repeat_start, repeat_start + repeats):
                 e_r = eye
                 if mode == "exam":
                     g = np.random.default_rng(np.random.SeedSequence([i, r, 909]))
@@ -123,8 +130,94 @@ def part_spread(dev, meridians, quality, repeats=8, eyes=(1, 2, 0), modes=("nois
                         "reported_sd_k2_D": float(np.mean(sd)),
                         "ratio": float(np.mean(sd) / spread),
                         "ratio_to_rmse": float(np.mean(sd) / rmse),
+                        "ratio_rel_err": float(1 / np.sqrt(2 * (repeats - 1))),
+                        "repeat_start": repeat_start, "estimates_k2_D": est, "sds_k2_D": sd,
                         "seconds_median": float(np.median(t))})
             print(out[-1], flush=True)
+    return out
+
+
+def part_spread_linear(dev, meridians, repeats=128, eyes=(1, 2, 0, 3), knots_mm=(1.2, 0.5),
+                       exam=False):
+    """Many-draw spread of the K2 estimate, cheaply: the posterior-mean estimator linearised
+    around the first draw's reconstruction (``c = c_b + (G + lambda P)^-1 A'W (b - A c_b)`` at
+    the evidence-optimal lambda, nuisances at their true values, prior mean c_b of the first
+    draw) applied to ``repeats`` independent edge-noise draws of the same exam (noise seeds
+    100 + r, so the first 16 are the full pipeline's). On the same 16 draws it reproduces the
+    full pipeline's spread (toric 0.0060 vs 0.0060 D, cone 0.0162 vs 0.0164 D). Also reports
+    the analytic posterior SD with the nuisances fixed (400 conditional draws at s = 1) and
+    the spread of each block of 16 draws.
+
+    ``exam``: each draw is a new exam -- new edge noise *and* new working-distance / camera-scale
+    offsets from their prior (a new forward solve per draw); the estimator then uses, as the
+    pipeline does, the nuisances at their posterior mode (closed form at the evidence-optimal
+    lambda, noise scale 1) instead of the true ones."""
+    from vrr_clinic.topography.maps import simk
+    from vrr_clinic.topography.reconstruct import reconstruct
+    from vrr_clinic.topography.reconstruct_forward import forward_edges, noisy_edges
+    from vrr_clinic.topography.uncertainty_model import (
+        NuisancePrior,
+        build_linear_model,
+        perturbed_device,
+        slope_residuals,
+    )
+    from vrr_clinic.topography.uncertainty_propagate import DrawStack, simk_stack
+    from vrr_clinic.topography.uncertainty_study import synthetic_eye
+
+    out = []
+    for i in eyes:
+        t0 = time.perf_counter()
+        eye = synthetic_eye(i, seed=0)
+        dev_true = perturbed_device(dev, eye.d_wd_mm, eye.camera_scale)
+        fwd = forward_edges(eye.truth, dev_true, n_meridians=meridians)
+        edges = noisy_edges(fwd, dev_true, eye.sigma_px, seed=100)
+        rec = reconstruct(dev, edges, knots_mm=tuple(knots_mm))
+        model = build_linear_model(dev, edges, rec)
+        lam = model.info["log10_lambda_opt"]
+        cp, c_rec = model.prior_mean, rec.surface.coeffs.ravel()
+        d = model.d([10.0 ** lam])[0]
+        B = []
+        std = NuisancePrior()
+        for r in range(repeats):
+            if exam:
+                g = np.random.default_rng(np.random.SeedSequence([i, r, 909]))
+                dev_r = perturbed_device(dev, float(g.normal(0, std.working_distance_sd_mm)),
+                                         float(g.normal(0, std.camera_scale_sd)))
+                fwd_r = forward_edges(eye.truth, dev_r, n_meridians=meridians)
+                e_r = noisy_edges(fwd_r, dev_r, eye.sigma_px, seed=100 + r)
+                if e_r.n != edges.n:
+                    continue  # a ring edge lost or gained: the linearisation's points differ
+            else:
+                e_r = noisy_edges(fwd, dev_true, eye.sigma_px, seed=100 + r)
+            res = slope_residuals(rec.surface, dev, e_r.x_px, e_r.y_px, e_r.ring)["res"]
+            B.append(model.A @ c_rec - res[model.sel])
+        B = np.array(B)
+        repeats = B.shape[0]
+        bd = B - (model.A @ cp)[None, :]
+        q = (model.A.T @ (model.w[:, None] * bd.T)).T @ model.V  # (R, m)
+        if exam:  # nuisances at their posterior mode: a 2 x 2 solve per draw
+            jwb = (model.jacobian.T @ (model.w[:, None] * bd.T)).T
+            jwb = jwb - 0.5 * np.asarray(model.info["gradient_correction"])[None, :]
+            H = model.jwj - (model.L.T / d) @ model.L + np.diag(1 / std.sd() ** 2)
+            th = np.linalg.solve(H, (jwb - (q / d) @ model.L).T).T
+            q = q - th @ model.L.T
+        k2 = simk_stack(DrawStack(model, (q / d) @ model.V.T + cp))["k2_D"]
+        rng = np.random.default_rng(5)
+        C = model.draw_coeffs(np.zeros(400), np.full(400, lam), np.zeros((400, 2)), rng)
+        post_sd = float(np.std(simk_stack(DrawStack(model, C))["k2_D"], ddof=1))
+        spread = float(np.std(k2, ddof=1))
+        row = {"eye": i, "kind": eye.kind, "mode": "exam" if exam else "noise",
+               "repeats": repeats, "knots_mm": list(knots_mm),
+               "spread_k2_D": spread, "spread_rel_err": float(1 / np.sqrt(2 * (repeats - 1))),
+               "spread_first16_k2_D": float(np.std(k2[:16], ddof=1)),
+               "blocks16_k2_D": [float(np.std(k2[j:j + 16], ddof=1))
+                                 for j in range(0, repeats - 15, 16)],
+               "bias_k2_D": float(np.mean(k2) - simk(eye.truth)["k2_D"]),
+               "posterior_sd_fixed_nuisances_k2_D": post_sd,
+               "ratio_fixed_nuisances": post_sd / spread,
+               "seconds": time.perf_counter() - t0}
+        out.append(row)
+        print(row, flush=True)
     return out
 
 
@@ -238,6 +331,8 @@ def main(argv=None):
                     help="comma list of noise, known, exam (see part_spread)")
     ap.add_argument("--spread-eyes", default="1,2,0")
     ap.add_argument("--repeats", type=int, default=8)
+    ap.add_argument("--repeat-start", type=int, default=0,
+                    help="first repeat index of the spread part (noise seed 100 + r)")
     ap.add_argument("--knots", default="1.2,0.5",
                     help="reconstruction knots of the coverage and spread parts (CLI default)")
     a = ap.parse_args(argv)
@@ -253,7 +348,13 @@ def main(argv=None):
     if "spread" in parts:
         out["spread"] = part_spread(dev, a.meridians, a.quality, repeats=a.repeats,
                                     eyes=tuple(int(v) for v in a.spread_eyes.split(",")),
-                                    modes=tuple(a.spread_modes.split(",")), knots_mm=knots)
+                                    modes=tuple(a.spread_modes.split(",")), knots_mm=knots,
+                                    repeat_start=a.repeat_start)
+    if "spread_linear" in parts:
+        out["spread_linear"] = part_spread_linear(
+            dev, a.meridians, repeats=max(a.repeats, 16),
+            eyes=tuple(int(v) for v in a.spread_eyes.split(",")), knots_mm=knots,
+            exam="exam" in a.spread_modes.split(","))
     if "sharp" in parts:
         out["sharp"] = part_sharp(dev, a.meridians, a.quality)
     if "quality" in parts:

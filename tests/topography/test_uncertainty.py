@@ -284,13 +284,56 @@ def test_calibration_full():
     assert 0.90 <= el <= 0.98
 
 
+def test_posterior_sd_of_k2_matches_the_spread_of_the_estimator_over_noise_draws(toric):
+    """The Bayesian posterior SD of K2 (nuisances fixed, lambda at the evidence optimum) against
+    a second method: the frequentist spread of the posterior-mean K2 over 64 independent edge-
+    noise draws of the same exam (the estimator linearised around the reconstruction, which
+    reproduces the full pipeline's K2 spread to about 1 %; docs/bench/topography-uncertainty.md).
+    With 64 draws the spread is known to about +-9 %, so the 1.5x target is tested, not the
+    noise of a 16-draw spread (which alone ranges 0.6-1.4x of the truth)."""
+    truth, e, rec, model = toric
+    fwd = forward_edges(truth, DEV, n_meridians=MERIDIANS)
+    lam = model.info["log10_lambda_opt"]
+    d = model.d([10.0 ** lam])[0]
+    cp = model.prior_mean
+    c_rec = rec.surface.coeffs.ravel()
+    B = []
+    for r in range(64):
+        e_r = noisy_edges(fwd, DEV, 0.25, seed=100 + r)
+        res = slope_residuals(rec.surface, DEV, e_r.x_px, e_r.y_px, e_r.ring)["res"][model.sel]
+        B.append(model.A @ c_rec - res)
+    B = np.array(B)
+    atb = (model.A.T @ (model.w[:, None] * (B.T - (model.A @ cp)[:, None]))).T
+    C_est = ((atb @ model.V) / d) @ model.V.T + cp
+    k2_est = simk_stack(DrawStack(model, C_est))["k2_D"]
+    spread = np.std(k2_est, ddof=1)
+    rng = np.random.default_rng(3)
+    C_post = model.draw_coeffs(np.zeros(400), np.full(400, lam), np.zeros((400, 2)), rng)
+    post_sd = np.std(simk_stack(DrawStack(model, C_post))["k2_D"], ddof=1)
+    ratio = post_sd / spread
+    assert 1 / 1.5 < ratio < 1.5
+    # and the estimator is unbiased to within its spread for this smooth toric
+    assert abs(np.mean(k2_est) - simk(truth)["k2_D"]) < 2 * spread
+    # the sandwich (sampling) variance of the linear estimator predicts the same spread
+    # from the model alone: Var = V D^-1 diag(mu) D^-1 V' (noise scale 1)
+    h = 1e-6
+    c0 = model.conditional_mean([lam], [np.zeros(2)])[0]
+    Cg = np.vstack([c0 + h * model.V.T, c0 - h * model.V.T])
+    kg = simk_stack(DrawStack(model, Cg))["k2_D"]
+    av = (kg[: model.m] - kg[model.m:]) / (2 * h)
+    sandwich_sd = np.sqrt(np.sum(av**2 * model.mu / d**2))
+    assert 1 / 1.3 < sandwich_sd / spread < 1.3
+
+
 @pytest.mark.slow
 def test_reported_sd_matches_spread_over_noise_draws():
+    """Full pipeline, CLI-default knots, 32 noise draws of the same exam (the spread known to
+    about +-13 %; with 10-16 draws its own sampling error alone can move the ratio by 1.5x)."""
     eye = synthetic_eye(1, seed=0)
     est, sd = [], []
-    for r in range(10):
+    for r in range(32):
         e, _ = eye_edges(eye, DEV, 256, 100 + r)
-        u = analyze_uncertainty(DEV, e, reconstruct(DEV, e, knots_mm=(1.2, 0.6)), quality="fast",
+        u = analyze_uncertainty(DEV, e, reconstruct(DEV, e, knots_mm=(1.2, 0.5)), quality="fast",
                                 seed=r)
         est.append(u["simk_estimate"]["k2_D"])
         sd.append(u["simk_sd"]["k2_D"])
