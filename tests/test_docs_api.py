@@ -66,6 +66,8 @@ def test_every_public_function_and_class_has_an_entry(generated):
     missing = []
     checked = 0
     for path in sources:
+        if path.stem.startswith("_") and path.stem != "__init__":
+            continue  # private modules (the generator skips them too)
         page = generated / f"{_module_name(path)}.md"
         assert page.is_file(), f"no API page for {path.relative_to(ROOT)}"
         text = page.read_text(encoding="utf-8")

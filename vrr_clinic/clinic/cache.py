@@ -93,6 +93,8 @@ class StageCache:
         return self.root / key[:2] / f"{key}.pkl"
 
     def get(self, key: str) -> tuple[bool, Any]:
+        """(True, value) for a cached, intact entry; (False, None) on a miss, with caching off,
+        or for a damaged entry (logged). Counts hits / misses."""
         if self.root is None:
             self.misses += 1
             return False, None
@@ -115,6 +117,8 @@ class StageCache:
         return True, value
 
     def put(self, key: str, value: Any) -> None:
+        """Store ``value`` (pickled, SHA-256 checksummed) under ``key``, atomically; no-op with
+        caching off."""
         if self.root is None:
             return
         p = self._path(key)

@@ -50,6 +50,10 @@ _DROP_DEID = ("source", "exam_date", "report")
 
 
 def open_db(path: str | Path) -> sqlite3.Connection:
+    """Open (creating it and its parent folder if needed) the cohort results SQLite
+    database at ``path``.
+
+    Raises UserError if ``path`` exists but is not a regular file or is not a cohort database."""
     p = Path(path)
     if p.exists() and not p.is_file():
         raise UserError(f"results database {p} is not a regular file")

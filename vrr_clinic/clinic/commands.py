@@ -167,6 +167,8 @@ def bench_patient(
 
 
 def register(app: typer.Typer, bench: typer.Typer) -> None:
+    """Add the ``patient`` and ``cohort`` sub-apps and the ``demo`` command to ``app``, and
+    ``patient`` to ``bench``."""
     app.add_typer(patient_app, name="patient")
     app.add_typer(cohort_app, name="cohort")
     app.command("demo")(demo)

@@ -201,6 +201,9 @@ def psf_figure(path: Path, before: dict, after: dict, rx_text: str, dpi: int = 3
 
 
 def write_rgb(path: Path, rgb8: np.ndarray) -> Path:
+    """Write an (H, W, 3) RGB uint8 image to ``path`` with OpenCV; returns ``path``.
+
+    Raises OSError if OpenCV cannot write the file."""
     import cv2
 
     a = np.ascontiguousarray(np.asarray(rgb8, dtype=np.uint8)[..., ::-1])

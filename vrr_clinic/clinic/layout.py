@@ -29,6 +29,8 @@ DEFAULTS: dict = {
 
 
 def layout_path() -> Path:
+    """Path of the report layout TOML: ``$VRR_REPORT_LAYOUT`` if set, else the repository's
+    ``reports/layout.toml``."""
     env = os.environ.get("VRR_REPORT_LAYOUT")
     if env:
         return Path(env)

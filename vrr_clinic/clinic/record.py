@@ -81,6 +81,7 @@ class PatientRecord:
 
     @property
     def topo_path(self) -> Path:
+        """``topo_file`` as a :class:`Path`."""
         return Path(self.topo_file)
 
     def input_digest(self) -> str:

@@ -90,12 +90,15 @@ WAVELENGTH_NM = 555.0
 
 
 def quality_knobs(quality: str) -> dict:
+    """A copy of the ``QUALITY`` settings dict for ``quality``; UserError if unknown."""
     if quality not in QUALITY:
         raise UserError(f"--quality must be one of {', '.join(QUALITY)}, got {quality!r}")
     return dict(QUALITY[quality])
 
 
 def unavailable(reason: str) -> dict:
+    """Stage result ``{"status": "unavailable", "reason": ...}`` with the reason's whitespace
+    collapsed to single spaces."""
     return {"status": "unavailable", "reason": " ".join(str(reason).split())}
 
 

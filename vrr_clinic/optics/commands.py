@@ -83,6 +83,8 @@ def bench_trace(
 
 
 def register(app: typer.Typer, bench: typer.Typer) -> None:
+    """Add the ``lens`` and ``eye`` sub-apps to ``app`` and ``trace`` to ``bench``, then the PSF
+    commands (:func:`vrr_clinic.optics.psf_commands.register`)."""
     app.add_typer(lens_app, name="lens")
     app.add_typer(eye_app, name="eye")
     bench.command("trace")(bench_trace)

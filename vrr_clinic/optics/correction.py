@@ -37,17 +37,21 @@ class SpheroCyl:
     # -- power vectors --------------------------------------------------------------------
     @property
     def M_D(self) -> float:  # noqa: N802
+        """Spherical equivalent M = sphere + cylinder / 2 (D)."""
         return self.sphere_D + self.cylinder_D / 2.0
 
     @property
     def J0_D(self) -> float:  # noqa: N802
+        """Power-vector J0 = -(cylinder / 2) cos(2 axis) (D)."""
         return -(self.cylinder_D / 2.0) * math.cos(2 * math.radians(self.axis_deg))
 
     @property
     def J45_D(self) -> float:  # noqa: N802
+        """Power-vector J45 = -(cylinder / 2) sin(2 axis) (D)."""
         return -(self.cylinder_D / 2.0) * math.sin(2 * math.radians(self.axis_deg))
 
     def power_vector(self) -> tuple[float, float, float]:
+        """(M, J0, J45) power vector (D)."""
         return self.M_D, self.J0_D, self.J45_D
 
     @classmethod
@@ -67,12 +71,15 @@ class SpheroCyl:
                          (self.axis_deg + 90.0) % 180.0)
 
     def minus_cyl(self) -> SpheroCyl:
+        """The same prescription in minus-cylinder form (transposed if the cylinder is > 0)."""
         return self if self.cylinder_D <= 0 else self.transposed()
 
     def plus_cyl(self) -> SpheroCyl:
+        """The same prescription in plus-cylinder form (transposed if the cylinder is < 0)."""
         return self if self.cylinder_D >= 0 else self.transposed()
 
     def power_matrix_D(self) -> np.ndarray:
+        """2 x 2 dioptric power matrix [[M + J0, J45], [J45, M - J0]] (D)."""
         m, j0, j45 = self.power_vector()
         return np.array([[m + j0, j45], [j45, m - j0]])
 
@@ -91,6 +98,7 @@ class SpheroCyl:
         return f"{self.sphere_D:+.2f} {self.cylinder_D:+.2f} x {self.axis_deg:.0f}"
 
     def as_dict(self) -> dict[str, float]:
+        """Sphere, cylinder (D), axis (deg) and the power vector M, J0, J45 (D) as a dict."""
         return {"sphere_D": self.sphere_D, "cylinder_D": self.cylinder_D,
                 "axis_deg": self.axis_deg, "M_D": self.M_D, "J0_D": self.J0_D,
                 "J45_D": self.J45_D}
@@ -146,5 +154,7 @@ class Correction:
             raise ValueError("vertex distance must be >= 0 mm")
 
     def interface(self) -> Interface:
+        """The correction as an ideal thin-lens :class:`Interface` with this prescription's
+        power matrix."""
         p = self.rx.power_matrix_D()
         return Interface(IdealLens(p[0, 0], p[0, 1], p[1, 1]), name=f"{self.kind} lens")

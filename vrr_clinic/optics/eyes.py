@@ -93,14 +93,17 @@ class Eye:
 
     @property
     def stop_index(self) -> int:
+        """Index of the aperture-stop interface (StopIteration if none is marked)."""
         return next(i for i, s in enumerate(self.interfaces) if s.stop)
 
     @property
     def axial_length_mm(self) -> float:
+        """Axial length (mm): the sum of the thicknesses of all but the last interface."""
         return float(sum(i.thickness_mm for i in self.interfaces[:-1]))
 
     @property
     def cornea(self) -> Surface:
+        """The anterior corneal surface (the first interface's surface)."""
         return self.interfaces[0].surface
 
     def with_cornea(self, surface: Surface, semi_diameter_mm: float | None = None) -> Eye:
@@ -110,6 +113,7 @@ class Eye:
         return replace(self, interfaces=(first,) + self.interfaces[1:])
 
     def with_pupil(self, pupil_mm: float) -> Eye:
+        """A copy of the eye with pupil diameter ``pupil_mm`` (mm)."""
         return replace(self, pupil_mm=pupil_mm)
 
     def with_vitreous_change(self, delta_mm: float) -> Eye:

@@ -413,6 +413,8 @@ def _grin_n_grad(g, gi, x, y, z):
 
 @njit(cache=True, inline="always", error_model="numpy")
 def grin_index(g, gi, x, y, z):
+    """Refractive index of GRIN medium row ``gi`` of the packed table ``g`` at (x, y, z) (mm):
+    a polynomial in z - z0 plus r^2 and r^4 terms."""
     n, _, _, _ = _grin_n_grad(g, gi, x, y, z)
     return n
 

@@ -37,6 +37,7 @@ class Constant(Medium):
     name: str = "constant"
 
     def index(self, wavelength_nm: float) -> float:
+        """The constant refractive index (any wavelength)."""
         return float(self.n)
 
 
@@ -96,6 +97,8 @@ class Dispersive(Medium):
     name: str = "dispersive"
 
     def shape(self, wavelength_nm: float) -> float:
+        """Dispersion-law index term at ``wavelength_nm`` (before referencing to ``ref_nm``);
+        ValueError for an unknown law."""
         if self.law == "atchison":
             return atchison_smith(self.key, wavelength_nm)
         if self.law == "cornu":
@@ -108,6 +111,7 @@ class Dispersive(Medium):
         raise ValueError(f"unknown dispersion law {self.law!r}")
 
     def index(self, wavelength_nm: float) -> float:
+        """Refractive index at ``wavelength_nm``: n_ref + shape(lambda) - shape(ref_nm)."""
         return self.n_ref + self.shape(wavelength_nm) - self.shape(self.ref_nm)
 
 
@@ -145,9 +149,11 @@ class GradientIndex(Medium):
 
     @property
     def grin(self):  # type: ignore[override]
+        """The medium itself (it is a GRIN medium)."""
         return self
 
     def shift(self, wavelength_nm: float) -> float:
+        """Index offset at ``wavelength_nm`` from the dispersion law (0 without one)."""
         if self.dispersion is None:
             return 0.0
         return self.dispersion.index(wavelength_nm) - self.dispersion.n_ref
@@ -157,12 +163,17 @@ class GradientIndex(Medium):
         return self.a[0] + self.shift(wavelength_nm)
 
     def axial_index(self, z_mm: float, wavelength_nm: float) -> float:
+        """On-axis index at ``z_mm`` (mm from the vertex of the surface starting the medium)
+        and ``wavelength_nm``."""
         return sum(c * z_mm**i for i, c in enumerate(self.a)) + self.shift(wavelength_nm)
 
     def axial_derivative(self, z_mm: float) -> float:
+        """d n / d z on axis at ``z_mm`` (per mm)."""
         return sum(i * c * z_mm ** (i - 1) for i, c in enumerate(self.a) if i > 0)
 
     def packed(self, wavelength_nm: float, z0_mm: float) -> np.ndarray:
+        """The medium as a kernel GRIN row (length NGRIN) at ``wavelength_nm`` starting at
+        ``z0_mm``; ValueError if the axial polynomial exceeds degree 4."""
         from .kernel import NGRIN
 
         g = np.zeros(NGRIN)

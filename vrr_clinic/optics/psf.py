@@ -142,6 +142,8 @@ class Launch:
     r_iris_mm: float
 
     def rays(self, u: np.ndarray, v: np.ndarray, wavelength_nm: float) -> RayBundle:
+        """Rays for unit-disc pupil samples (u, v) at ``wavelength_nm`` (parallel launch kernel for
+        large bundles)."""
         n = u.size
         pos = np.empty((3, n))
         dirs = np.empty((3, n))
@@ -329,6 +331,7 @@ class PSFResult:
 
     @property
     def size_px(self) -> int:
+        """PSF side length (px)."""
         return int(self.psf.shape[0])
 
     def extent_arcmin(self) -> tuple[float, float, float, float]:
@@ -366,6 +369,8 @@ class PSFResult:
         return {k: v for k, v in self.summary().items() if not isinstance(v, (dict, list))}
 
     def save_npz(self, path: str | Path) -> Path:
+        """Save the PSF (and ``rgb``) with its metadata to a compressed ``.npz``, atomically;
+        returns the path."""
         arrays = {"psf": self.psf}
         if self.rgb is not None:
             arrays["rgb"] = self.rgb
@@ -376,6 +381,8 @@ class PSFResult:
         return Path(path)
 
     def save_exr(self, path: str | Path) -> Path:
+        """Save the PSF as an OpenEXR image (Y, plus R, G, B if RGB) scaled to peak 1, with the
+        metadata and ``vrr_unit_sum_scale`` in the header, atomically; returns the path."""
         import OpenEXR
 
         # scale to a peak of 1 so that half-float viewers never overflow; the header keeps

@@ -170,6 +170,7 @@ def bench_refract(
 
 
 def register(app: typer.Typer, bench: typer.Typer) -> None:
+    """Add the ``psf`` and ``refract`` commands to ``app`` and to ``bench``."""
     app.command("psf")(psf_command)
     app.command("refract")(refract_command)
     bench.command("psf")(bench_psf)

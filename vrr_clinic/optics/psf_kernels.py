@@ -60,6 +60,9 @@ def launch_par(u, v, h0x, h0y, l00, l01, l10, l11, point, ax, ay, px, py, pz, z_
 @njit(cache=True)
 def launch_ser(u, v, h0x, h0y, l00, l01, l10, l11, point, ax, ay, px, py, pz, z_plane,
                pos, dirs):
+    """Serial twin of :func:`launch_par`: start rays for unit-disc samples (u, v) through
+    h0 + L·(u, v) on ``z_plane``, writing positions (mm) and unit directions into ``pos`` and
+    ``dirs`` (3, N) in place."""
     for i in range(u.shape[0]):
         _launch_one(i, u, v, h0x, h0y, l00, l01, l10, l11, point, ax, ay, px, py, pz,
                     z_plane, pos, dirs)

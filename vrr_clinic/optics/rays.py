@@ -89,6 +89,7 @@ class RayBundle:
     # -- views ----------------------------------------------------------------------------
     @property
     def n(self) -> int:
+        """Number of rays."""
         return int(self.pos.shape[1])
 
     def __len__(self) -> int:
@@ -100,6 +101,7 @@ class RayBundle:
         return self.status == ALIVE
 
     def copy(self) -> RayBundle:
+        """A deep copy (all arrays copied)."""
         return RayBundle(self.pos.copy(), self.dir.copy(), self.wavelength_nm.copy(),
                          self.weight.copy(), self.opl_mm.copy(), self.status.copy())
 

@@ -106,6 +106,8 @@ class StrehlObjective:
 
     # -- pieces ---------------------------------------------------------------------------
     def system_for(self, pv):
+        """The eye system with an ideal lens of power vector ``pv`` = (M, J0, J45) (D) in front
+        at the vertex distance."""
         m, j0, j45 = (float(v) for v in pv)
         lens = Interface(IdealLens(m + j0, j45, m - j0), name=f"{self.kind} lens")
         return self.eye_sys.prepend(lens, self.vertex_mm)
@@ -164,6 +166,8 @@ class StrehlObjective:
                       self.margin, b.point_mm, b.tangent, b.stop_index, b.r_iris_mm)
 
     def samples(self, n: int):
+        """Cached (u, v, weights) of ``n`` pupil samples (scaled by the margin; Stiles-Crawford
+        weights if enabled, else ``[1]``)."""
         if n not in self._samples:
             u, v = _unit_pattern(int(n), self.pattern, self.seed)
             u = u * self.margin
@@ -260,17 +264,22 @@ class RefractionResult:
 
     @property
     def M_D(self) -> float:  # noqa: N802
+        """Spherical equivalent of the refraction (D)."""
         return self.rx.M_D
 
     @property
     def J0_D(self) -> float:  # noqa: N802
+        """J0 of the refraction (D)."""
         return self.rx.J0_D
 
     @property
     def J45_D(self) -> float:  # noqa: N802
+        """J45 of the refraction (D)."""
         return self.rx.J45_D
 
     def summary(self) -> dict:
+        """JSON-ready dict of the refraction: prescription (exact and rounded), power vector (D),
+        Strehl ratios, evaluations, seconds and the settings used."""
         r = self.rx_rounded
         out = {"sphere_D": self.rx.sphere_D, "cylinder_D": self.rx.cylinder_D,
                "axis_deg": self.rx.axis_deg, "M_D": self.M_D, "J0_D": self.J0_D,

@@ -110,6 +110,7 @@ class Plane(Surface):
     kind = K.K_PLANE
 
     def curvature_matrix(self) -> np.ndarray:
+        """Vertex curvature matrix (1/mm): zero."""
         return np.zeros((2, 2))
 
 
@@ -130,6 +131,7 @@ class Conic(Surface):
         p[K.P_K] = self.conic
 
     def curvature_matrix(self) -> np.ndarray:
+        """Vertex curvature matrix (1/mm): 1/R on the diagonal."""
         c = _curv(self.radius_mm)
         return np.array([[c, 0.0], [0.0, c]])
 
@@ -165,6 +167,7 @@ class Biconic(Surface):
         p[K.P_SIN] = math.sin(math.radians(self.axis_deg))
 
     def curvature_matrix(self) -> np.ndarray:
+        """Vertex curvature matrix (1/mm): diag(1/Rx, 1/Ry) rotated by ``axis_deg``."""
         a = math.radians(self.axis_deg)
         r = np.array([[math.cos(a), -math.sin(a)], [math.sin(a), math.cos(a)]])
         d = np.diag([_curv(self.radius_x_mm), _curv(self.radius_y_mm)])
@@ -259,6 +262,8 @@ class CompositeSag(Surface):
         p[K.P_ZR] = self.zernike_radius_mm
 
     def aux(self) -> np.ndarray:
+        """Packed kernel parameters: Zernike monomials (count, then px, py, c) and bumps (count,
+        then h, x0, y0, 1/(2 sigma^2)); ValueError for a bump sigma <= 0."""
         mono = zernike_monomials(self.zernike)
         out = [float(len(mono))]
         for px, py, c in mono:
@@ -332,6 +337,8 @@ class BSplineSag(Surface):
         self.base._params(p)
 
     def aux(self) -> np.ndarray:
+        """Packed kernel parameters: x0, y0, hx, hy (mm), nx, ny, then the coefficients;
+        ValueError unless they are a 2-D array of at least 4 x 4."""
         c = np.asarray(self.coeffs, dtype=np.float64)
         if c.ndim != 2 or min(c.shape) < 4:
             raise ValueError("B-spline coefficients must be a 2-D array of at least 4x4")
@@ -366,9 +373,11 @@ class IdealLens(Surface):
         p[K.P_PYY] = self.power_yy_D / 1000.0
 
     def curvature_matrix(self) -> np.ndarray:
+        """Vertex curvature matrix (1/mm): zero (a thin ideal lens)."""
         return np.zeros((2, 2))
 
     def power_matrix_per_mm(self) -> np.ndarray:
+        """2 x 2 power matrix in 1/mm (the D values / 1000)."""
         return np.array([[self.power_xx_D, self.power_xy_D],
                          [self.power_xy_D, self.power_yy_D]]) / 1000.0
 
@@ -384,6 +393,7 @@ class Flipped(Surface):
 
     @property
     def kind(self) -> int:  # type: ignore[override]
+        """The wrapped surface's kernel kind."""
         return self.surface.kind
 
     def _params(self, p: np.ndarray) -> None:
@@ -391,7 +401,9 @@ class Flipped(Surface):
         p[K.P_FLIP] = 1.0
 
     def aux(self) -> np.ndarray:
+        """The wrapped surface's packed kernel parameters."""
         return self.surface.aux()
 
     def curvature_matrix(self) -> np.ndarray:
+        """Vertex curvature matrix (1/mm): minus the wrapped surface's."""
         return -self.surface.curvature_matrix()

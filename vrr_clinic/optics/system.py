@@ -75,6 +75,7 @@ class Pupil:
     diameter_mm: float
 
     def as_dict(self) -> dict[str, float]:
+        """Position and diameter (mm) as a dict."""
         return {"position_mm": self.position_mm, "diameter_mm": self.diameter_mm}
 
 
@@ -105,6 +106,7 @@ class Paraxial:
     abcd: np.ndarray = field(repr=False, default=None)  # type: ignore[assignment]
 
     def as_dict(self) -> dict:
+        """All paraxial quantities except the ABCD matrix as a dict, pupils as dicts (or None)."""
         out = {k: v for k, v in self.__dict__.items() if k not in ("abcd",)}
         out["entrance_pupil"] = self.entrance_pupil.as_dict() if self.entrance_pupil else None
         out["exit_pupil"] = self.exit_pupil.as_dict() if self.exit_pupil else None
@@ -172,6 +174,7 @@ class SequentialSystem:
 
     @property
     def stop_index(self) -> int | None:
+        """Index of the aperture-stop interface, or None if none is marked."""
         for i, s in enumerate(self.interfaces):
             if s.stop:
                 return i

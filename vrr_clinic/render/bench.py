@@ -115,6 +115,9 @@ def peer_ratio(pairs: int = 5, size: int = 512, spp: int = 16) -> dict:
 
 
 def run_benchmarks(quick: bool = False, repeats: int = 3) -> dict:
+    """Run the renderer benchmarks (throughput on 2 and 1 threads, peer-core trace ratio, a
+    Navarro-eye image, error vs samples per pixel) at 512 px, or 256 px with ``quick``;
+    returns a dict of results keyed by benchmark, plus machine and load average."""
     out = {"machine": "2-core shared x86_64", "load_average": list(os.getloadavg())}
     size = 256 if quick else 512
     out["throughput_2_threads"] = throughput(size, 16, repeats)

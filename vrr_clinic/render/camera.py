@@ -58,10 +58,12 @@ class Camera:
 
     # -- paraxial ------------------------------------------------------------------------
     def paraxial(self):
+        """Paraxial data of the camera's system at its wavelength."""
         return self.system.paraxial(self.wavelength_nm)
 
     @property
     def rear_nodal_z_mm(self) -> float:
+        """Rear nodal point z (mm): the paraxial rear nodal distance plus ``z_first_mm``."""
         p = self.paraxial()
         return float(p.rear_nodal_mm + self.system.z_first_mm)
 
@@ -621,10 +623,13 @@ class PupilMask:
 
     @property
     def cell_mm(self) -> float:
+        """Grid cell size (mm): 2 half_mm / grid."""
         return 2.0 * self.half_mm / self.grid
 
     @classmethod
     def from_mask(cls, mask: np.ndarray, half: float) -> PupilMask:
+        """Build from a boolean (bins, grid, grid) mask with half-width ``half`` (mm), each
+        bin's cells dilated by one cell (4-neighbour) and stored as flat indices with offsets."""
         nb, g, _ = mask.shape
         m = mask.astype(bool)
         d = m.copy()

@@ -37,6 +37,7 @@ class LightField:
 
     @property
     def shape(self) -> tuple[int, int, int, int]:
+        """(nu, nv, ns, nt) sample counts (note: ``data`` is stored (nu, nv, nt, ns))."""
         nu, nv, nt, ns = self.data.shape
         return nu, nv, ns, nt
 

@@ -80,10 +80,12 @@ class Mosaic:
 
     @property
     def n(self) -> int:
+        """Number of photoreceptors."""
         return int(self.xy_mm.shape[0])
 
     @property
     def n_cones(self) -> int:
+        """Number of cones (``kind == 0``)."""
         return int(np.count_nonzero(self.kind == 0))
 
 

@@ -126,21 +126,26 @@ class Scene:
 
     @property
     def n_primitives(self) -> int:
+        """Number of planes, spheres, triangles and disks."""
         return (self.planes.shape[0] + self.spheres.shape[0] + self.tris.shape[0]
                 + self.disks.shape[0])
 
     @property
     def uses_bvh(self) -> bool:
+        """Whether tracing uses a BVH: ``force_accel`` if set, else more than BVH_THRESHOLD
+        primitives."""
         if self.force_accel is not None:
             return self.force_accel == "bvh" and self.n_primitives > 0
         return self.n_primitives > BVH_THRESHOLD
 
     @property
     def accel(self) -> str:
+        """``"bvh"`` or ``"linear"``."""
         return "bvh" if self.uses_bvh else "linear"
 
     @property
     def is_single_point_emitter(self) -> bool:
+        """True for a scene of exactly one point source and nothing else."""
         return (self.points.shape[0] == 1 and self.n_primitives == 0
                 and self.light_field is None)
 

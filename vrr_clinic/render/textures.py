@@ -36,6 +36,7 @@ def charts_dir() -> Path:
 
 
 def srgb_to_linear(v: np.ndarray) -> np.ndarray:
+    """Decode sRGB-encoded values (0…1) to linear light (float64, same shape)."""
     v = np.asarray(v, dtype=np.float64)
     return np.where(v <= 0.04045, v / 12.92, ((v + 0.055) / 1.055) ** 2.4)
 
@@ -133,11 +134,13 @@ class TextureTable:
     _offset: int = 0
 
     def add_procedural(self, kind: int, n: int, name: str, dark: float = 0.0) -> int:
+        """Add a procedural texture of ``kind`` with ``n`` cells; returns its index."""
         self.meta.append((kind, 0, n, n, dark))
         self.names.append(name)
         return len(self.meta) - 1
 
     def add_image(self, img: np.ndarray, name: str) -> int:
+        """Add a 2-D luminance image (stored float32); returns its index."""
         img = np.ascontiguousarray(img, dtype=np.float32)
         h, w = img.shape
         self.meta.append((KIND_IMAGE, self._offset, w, h, 0.0))
@@ -148,6 +151,8 @@ class TextureTable:
 
     def add_spec(self, spec: str, base_dir: Path | None, checks: int = 8,
                  dark: float = 0.0) -> int:
+        """Add ``checker``, ``grid`` (``checks`` cells), ``white`` or an image file path resolved
+        against ``base_dir``; returns its index."""
         s = spec.strip()
         if s.lower() == "checker":
             return self.add_procedural(KIND_CHECKER, int(checks), s, dark)

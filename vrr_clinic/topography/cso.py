@@ -29,6 +29,9 @@ from ..errors import UserError, require_file
 
 @dataclass
 class CSOExam:
+    """A CSO topographer export: ring radius ``rho_mm`` and sag ``sag_mm`` (mm, +z into the
+    eye), both (rings, semimeridians) with NaN where missing, plus the header fields and the
+    device's SimK values (``*_D``, ``*_axis_deg``)."""
     rho_mm: np.ndarray  # (rings, semimeridians), NaN missing
     sag_mm: np.ndarray  # (rings, semimeridians), positive into the eye, NaN missing
     header: dict = field(default_factory=dict)
@@ -36,10 +39,12 @@ class CSOExam:
 
     @property
     def n_rings(self) -> int:
+        """Number of rings (rows of ``rho_mm``)."""
         return self.rho_mm.shape[0]
 
     @property
     def n_semimeridians(self) -> int:
+        """Number of semi-meridians (columns of ``rho_mm``)."""
         return self.rho_mm.shape[1]
 
     def points(self, clockwise: bool = False, start_deg: float = 0.0):
@@ -72,6 +77,10 @@ _K_RE = re.compile(r"^\s*(K[12])\s*=\s*([-0-9.,]+)\s*D\s*@\s*([-0-9.,]+)")
 
 
 def parse_cso(text: str, origin: str = "<string>") -> CSOExam:
+    """Parse the text of a CSO export into a :class:`CSOExam`; ``origin`` names it in errors.
+
+    Raises UserError for a missing header, missing or impossible ring / semi-meridian
+    counts, or bad data values."""
     lines = text.splitlines()
     last_dash = max((i for i, ln in enumerate(lines[:200]) if ln.strip().startswith("----")),
                     default=-1)
@@ -131,6 +140,8 @@ def parse_cso(text: str, origin: str = "<string>") -> CSOExam:
 
 
 def read_cso(path) -> CSOExam:
+    """Read a CSO export file (decoded as UTF-8, else cp1252, else latin-1) into a
+    :class:`CSOExam`; UserError if the file is missing or malformed."""
     p = require_file(path, "CSO export")
     raw = Path(p).read_bytes()
     for enc in ("utf-8", "cp1252", "latin-1"):

@@ -138,22 +138,27 @@ class Device:
     # --- convenient arrays -------------------------------------------------------------
     @property
     def n_edges(self) -> int:
+        """Number of Placido ring edges."""
         return len(self.placido.edge_r_mm)
 
     @property
     def edge_radius_mm(self) -> np.ndarray:
+        """Placido edge radii (mm), float64 array (n_edges,)."""
         return np.asarray(self.placido.edge_r_mm, dtype=np.float64)
 
     @property
     def edge_z_mm(self) -> np.ndarray:
+        """Placido edge axial positions z (mm), float64 array (n_edges,)."""
         return np.asarray(self.placido.edge_z_mm, dtype=np.float64)
 
     @property
     def edge_polarity(self) -> np.ndarray:
+        """Placido edge polarities (+1 dark->bright outward, -1 bright->dark), int64 (n_edges,)."""
         return np.asarray(self.placido.edge_polarity, dtype=np.int64)
 
     @property
     def edge_s_mm(self) -> np.ndarray:
+        """Arc length of each edge along the Placido profile (mm), float64 (n_edges,)."""
         return np.asarray(self.placido.edge_s_mm, dtype=np.float64)
 
     @property

@@ -136,6 +136,9 @@ I_S_MIN_POINTS = 3
 
 
 def srax(surface, r_mm: float = 1.5, step_deg: float = 1.0) -> float:
+    """Skewed radial axis (deg): 180 minus the angle between the steepest semi-meridian and
+    the steepest one at least 90 deg from it, on the ``r_mm`` ring (axial power sampled every
+    ``step_deg``). 0 if the ring's power varies by < 0.05 D; NaN if under half is measured."""
     t = np.arange(0, 360, step_deg)
     p = _measured_power(surface, r_mm * np.cos(np.deg2rad(t)), r_mm * np.sin(np.deg2rad(t)))
     if np.sum(np.isfinite(p)) < t.size // 2:
@@ -183,6 +186,7 @@ def cone_apex(surface, r_max_mm: float = 3.5, step_mm: float = 0.05) -> dict:
 
 
 def kisa(central_k_D: float, i_s_D: float, ast_D: float, srax_deg: float) -> float:
+    """KISA% index: K (D) x I-S (D) x AST (D) x SRAX (deg) x 100 / 300 (Rabinowitz)."""
     return float(central_k_D * i_s_D * ast_D * srax_deg * 100.0 / 300.0)
 
 

@@ -239,6 +239,8 @@ def best_fit_sphere(x, y, z) -> tuple[float, float, float, float]:
 
 
 def sphere_sag(x, y, sphere):
+    """Sag (mm) at (x, y) (mm) of the front sheet of ``sphere`` = (x0, y0, zc, R) from
+    :func:`best_fit_sphere`; NaN outside the sphere's footprint."""
     x0, y0, zc, R = sphere
     with np.errstate(invalid="ignore"):
         return zc - np.sqrt(R * R - (x - x0) ** 2 - (y - y0) ** 2)
@@ -249,6 +251,9 @@ def sphere_sag(x, y, sphere):
 # --------------------------------------------------------------------------------------------
 @dataclass
 class TopoMaps:
+    """Gridded topography maps from :func:`compute_maps`: grid axes ``x_mm``/``y_mm``, sag (mm),
+    axial / tangential / refractive power (D), elevation above the best-fit sphere (um), and
+    the sphere's radius and fit-zone diameter (mm). Maps are NaN outside the domain."""
     x_mm: np.ndarray
     y_mm: np.ndarray
     sag_mm: np.ndarray
@@ -302,6 +307,8 @@ _SK_ANCHORS = [  # approximate colours of the standard scale, cool (flat) to hot
 
 
 def smolek_klyce_colours(n: int = 25):
+    """``n`` RGBA colours interpolated along the (approximate) Smolek-Klyce scale, flat to
+    steep."""
     from matplotlib.colors import LinearSegmentedColormap
 
     cm = LinearSegmentedColormap.from_list("sk", _SK_ANCHORS)
@@ -383,6 +390,8 @@ def save_map_png(path, maps: TopoMaps, kind: str = "axial", scale: str = "absolu
 
 def save_all_maps(directory, maps: TopoMaps, scale: str = "absolute",
                   title: str | None = None) -> list[str]:
+    """Write axial, tangential, refractive and elevation PNGs into ``directory`` (created if
+    needed) with :func:`save_map_png`; returns the file paths."""
     from pathlib import Path
 
     d = Path(directory)

@@ -79,11 +79,13 @@ class EdgeData:
 
     @property
     def n(self) -> int:
+        """Number of (valid) edge points."""
         return self.x_px.size
 
 
 @dataclass
 class Reconstruction:
+    """A reconstructed corneal surface (sag in mm) and a dict of fit diagnostics."""
     surface: SplineHeight
     info: dict = field(default_factory=dict)
 
@@ -92,6 +94,8 @@ class Reconstruction:
 # geometry
 # --------------------------------------------------------------------------------------------
 def sag_grad(surface, x, y):
+    """(sag (mm), dz/dx, dz/dy) of ``surface`` at (x, y) (mm), using ``sag_gradient`` when the
+    surface has one."""
     if hasattr(surface, "sag_gradient"):
         return surface.sag_gradient(x, y)
     z = surface.sag(x, y)
@@ -122,6 +126,8 @@ def intersect_rays(surface, o: np.ndarray, d: np.ndarray, iters: int = 30, tol: 
 
 
 def unit_normal(gx, gy) -> np.ndarray:
+    """Unit surface normals (3, ...) from the sag slopes: (gx, gy, -1) normalised, i.e.
+    pointing out of the eye (-z)."""
     n = np.stack([gx, gy, -np.ones_like(gx)])
     return n / np.linalg.norm(n, axis=0)
 

@@ -46,6 +46,7 @@ class BiconicBase:
 
     @classmethod
     def conic(cls, radius_mm: float, Q: float) -> BiconicBase:
+        """A rotational conic base: apex radius ``radius_mm`` (mm) and asphericity ``Q``."""
         c = 1.0 / radius_mm
         a = (1.0 + Q) * c * c
         return cls(np.array([c, c, 0.0, a, a, 0.0]))
@@ -65,10 +66,12 @@ class BiconicBase:
         return cx, cy, ax, ay, N, S
 
     def sag(self, x_mm, y_mm):
+        """Sag (mm) at (x, y) (mm)."""
         *_, N, S = self._terms(x_mm, y_mm)
         return N / (1.0 + S)
 
     def sag_gradient(self, x_mm, y_mm):
+        """(sag (mm), dz/dx, dz/dy) at (x, y) (mm)."""
         cx, cy, ax, ay, N, S = self._terms(x_mm, y_mm)
         g = 1.0 + S
         with np.errstate(invalid="ignore", divide="ignore"):
@@ -77,6 +80,7 @@ class BiconicBase:
         return z, 2 * cx / g + k * ax, 2 * cy / g + k * ay
 
     def gradient(self, x_mm, y_mm):
+        """(dz/dx, dz/dy) at (x, y) (mm)."""
         _, gx, gy = self.sag_gradient(x_mm, y_mm)
         return gx, gy
 

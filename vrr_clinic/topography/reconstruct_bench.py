@@ -70,11 +70,15 @@ def elevation_rms_um(surface, truth, zone_mm=8.0, n=81):
 
 
 def axis_err(a, b):
+    """Difference (deg) between two axes modulo 180, in 0…90."""
     d = abs(a - b) % 180
     return min(d, 180 - d)
 
 
 def run_points(noise, repeat, seed):
+    """Knot-density table: reconstruct each test surface from noisy forward edges (``noise``
+    px, ``seed``) with each method, ``repeat`` times; prints and returns one dict per
+    (surface, method) with median wall / CPU seconds and errors against the truth."""
     from vrr_clinic.topography.arcstep import reconstruct_arcstep
     from vrr_clinic.topography.device import load_device
     from vrr_clinic.topography.indices import cone_apex, fit_conic
@@ -154,6 +158,9 @@ def run_ratio(draws: int = 3, surfaces=RATIO_SURFACES, noise_levels=RATIO_NOISE_
 
 
 def run_images(repeat):
+    """Full-image table: analyse synthetic images of two surfaces with the spline and arc-step
+    methods, ``repeat`` times; prints and returns one dict per case with median analyse /
+    detect / reconstruct seconds, elevation RMS (um), K2 (D) and rings detected."""
     from vrr_clinic.topography.analysis_commands import analyze_image
     from vrr_clinic.topography.surface_file import parse_surface_toml
     from vrr_clinic.topography.synth import SynthOptions, render
@@ -184,6 +191,8 @@ def run_images(repeat):
 
 
 def main(argv=None):
+    """Command-line entry point (see ``--help``); returns the results dict, and prints it as
+    JSON with ``--json``."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--noise", type=float, default=0.25)
     ap.add_argument("--repeat", type=int, default=3)

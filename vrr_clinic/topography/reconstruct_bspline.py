@@ -150,9 +150,11 @@ class SplineHeight:
         return np.asarray(x, float) ** 2 + np.asarray(y, float) ** 2
 
     def residual(self, x, y, dx=0, dy=0):
+        """B-spline residual height (mm), or its (dx, dy)-th partial derivative, at (x, y) (mm)."""
         return eval_tensor(self.coeffs, x, y, self.x0_mm, self.y0_mm, self.h_mm, dx, dy)
 
     def sag(self, x_mm, y_mm):
+        """Sag (mm) at (x, y) (mm): base conic plus B-spline residual."""
         return conic_sag(self._r2(x_mm, y_mm), self.radius_mm, self.Q) + self.residual(
             x_mm, y_mm)
 
@@ -179,6 +181,7 @@ class SplineHeight:
                 (2 * yb * d + sy).reshape(shape))
 
     def gradient(self, x_mm, y_mm):
+        """(dz/dx, dz/dy) at (x, y) (mm): base conic plus B-spline residual."""
         x = np.asarray(x_mm, float)
         y = np.asarray(y_mm, float)
         d = conic_dsag_dr2(self._r2(x, y), self.radius_mm, self.Q)
@@ -205,6 +208,7 @@ class SplineHeight:
         return n / np.linalg.norm(n, axis=0)
 
     def vertex_curvature_xy(self):
+        """(d2z/dx2, d2z/dy2) at the apex (1/mm)."""
         zxx, _, zyy = self.hessian(0.0, 0.0)
         return float(zxx), float(zyy)
 
@@ -284,6 +288,8 @@ class GCVSystem:
 
     @classmethod
     def build(cls, G: np.ndarray, P: np.ndarray, Atb: np.ndarray, btb: float, n: int):
+        """Diagonalise G = A'WA against the trace-scaled penalty P; ``Atb`` = A'Wb, ``btb`` =
+        b'Wb, ``n`` observations."""
         scale = np.trace(G) / max(np.trace(P), 1e-300)
         Ps = P * scale
         mu, V = sla.eigh(G, G + Ps, driver="gvd")
@@ -297,6 +303,7 @@ class GCVSystem:
         return self.mu + ls * (1.0 - self.mu)
 
     def solve(self, lam: float) -> np.ndarray:
+        """Coefficients c minimising the penalised least squares for weight ``lam`` on P."""
         return self.V @ ((self.V.T @ self.Atb) / self._d(lam))
 
     def gcv(self, lam: float) -> tuple[float, float, float]:
@@ -336,6 +343,8 @@ class GCVSystem:
 
 
 def normal_equations(A: sp.spmatrix, b: np.ndarray, w: np.ndarray):
+    """Weighted normal equations of A x = b with row weights ``w``: returns (A'WA as a dense
+    array, A'Wb, b'Wb)."""
     Aw = A.multiply(w[:, None]).tocsr() if sp.issparse(A) else A * w[:, None]
     G = (A.T @ Aw)
     G = G.toarray() if sp.issparse(G) else np.asarray(G)
@@ -411,9 +420,12 @@ class CholeskyGCV:
         return self._cache[key]
 
     def solve(self, lam: float, rhs: np.ndarray | None = None) -> np.ndarray:
+        """(G + lam P)^{-1} ``rhs`` (default A'Wb, i.e. the coefficients) by a cached Cholesky
+        factor."""
         return sla.cho_solve(self._factor(lam), self.Atb if rhs is None else rhs)
 
     def gcv(self, lam: float) -> tuple[float, float, float]:
+        """(GCV score n RSS / (n - edf)^2, RSS, effective degrees of freedom) at ``lam``."""
         c = self.solve(lam)
         rss = max(self.btb - 2 * c @ self.Atb + c @ (self.G @ c), 0.0)
         X = self.solve(lam, self.GZ)
@@ -422,6 +434,8 @@ class CholeskyGCV:
         return self.n * rss / denom**2, rss, edf
 
     def best_lambda(self, lo=1e-10, hi=1e4, num=8) -> tuple[float, float, float]:
+        """GCV-minimising lambda: ``num``-point log grid over [lo, hi], refined by a bounded
+        scalar search; returns (lambda, RSS, edf)."""
         from scipy.optimize import minimize_scalar
 
         grid = np.logspace(np.log10(lo), np.log10(hi), num)

@@ -67,18 +67,23 @@ class RingDetection:
 
     @property
     def found(self) -> np.ndarray:
+        """Boolean mask, shape of ``radius_px``, of the ring points detected (finite radius)."""
         return np.isfinite(self.radius_px)
 
     @property
     def x_px(self) -> np.ndarray:
+        """Image x (px) of every ring point: centre + radius cos(angle); NaN where not found."""
         return self.center_px[0] + self.radius_px * np.cos(self.angles_rad)[None, :]
 
     @property
     def y_px(self) -> np.ndarray:
+        """Image y (px, down) of every ring point: centre - radius sin(angle); NaN where not
+        found."""
         return self.center_px[1] - self.radius_px * np.sin(self.angles_rad)[None, :]
 
     @property
     def n_meridians(self) -> int:
+        """Number of meridians sampled."""
         return int(self.angles_rad.size)
 
     @property
@@ -92,6 +97,7 @@ class RingDetection:
         return float(self.found.mean())
 
     def rings_per_meridian(self) -> np.ndarray:
+        """Number of rings found on each meridian, array (n_meridians,)."""
         return self.found.sum(axis=0)
 
     def points(self) -> list[dict]:
@@ -110,6 +116,8 @@ class RingDetection:
         return out
 
     def summary(self) -> dict:
+        """JSON-ready summary: centre (px), rings detected, meridians, points, coverage,
+        seconds, device, and per-meridian / sigma (px) statistics."""
         rpm = self.rings_per_meridian()
         return {
             "center_px": [float(self.center_px[0]), float(self.center_px[1])],
@@ -126,6 +134,8 @@ class RingDetection:
         }
 
     def write_csv(self, path) -> None:
+        """Write one CSV row per point of :meth:`points` (ring, meridian, angle_deg, x_px, y_px,
+        radius_px, polarity, confidence, sigma_px) to ``path``, atomically."""
         from ..errors import atomic_path
 
         cols = ["ring", "meridian", "angle_deg", "x_px", "y_px", "radius_px", "polarity",

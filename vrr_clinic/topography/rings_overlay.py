@@ -53,6 +53,8 @@ def overlay_image(image, det, crop: bool = True, credit: str | None = None,
 
 
 def write_overlay(image, det, path, credit: str | None = None, scale: int = 1) -> None:
+    """Write :func:`overlay_image` of ``image`` and detection ``det`` to ``path`` (atomically);
+    UserError if OpenCV cannot write it."""
     import cv2
 
     bgr = overlay_image(image, det, credit=credit, scale=scale)

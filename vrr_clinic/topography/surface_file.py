@@ -39,6 +39,8 @@ __all__ = ["Bump", "ZernikeTerm", "SurfaceSpec", "parse_surface_file", "parse_su
 
 @dataclass(frozen=True)
 class Bump:
+    """A Gaussian bump on the sag: ``height_um`` (positive toward the camera, -z) at
+    ``center_mm`` (x, y) with width ``sigma_mm``, exp(-r^2 / (2 sigma^2))."""
     height_um: float
     center_mm: tuple[float, float]
     sigma_mm: float
@@ -46,6 +48,8 @@ class Bump:
 
 @dataclass(frozen=True)
 class ZernikeTerm:
+    """An OSA/ANSI Zernike term added to the sag (+z into the eye): index ``j``,
+    ``coefficient_um``, normalisation ``radius_mm``."""
     j: int
     coefficient_um: float
     radius_mm: float
@@ -71,6 +75,7 @@ class SurfaceSpec:
 
     @property
     def is_rotational(self) -> bool:
+        """True when both meridians have the same radius and conic (a rotational conic)."""
         return self.radius_x_mm == self.radius_y_mm and self.conic_x == self.conic_y
 
     @property

@@ -70,6 +70,8 @@ class Scene:
 
     @property
     def system(self):
+        """The cornea as a one-surface reflecting system (built once, with the scene's decentre
+        and tilt)."""
         if self._system is None:
             from ..optics.system import Interface, SequentialSystem
 
@@ -83,6 +85,9 @@ class Scene:
 
 @dataclass
 class SynthResult:
+    """A synthetic topographer image: relative radiance ``image`` (float32, H x W), the
+    quantised ``image_dn`` written to disk, the truth dict, ``occlusion`` (0 clear…1
+    covered), render seconds and rays traced."""
     image: np.ndarray  # float32 relative radiance (before gain/quantisation), (H, W)
     image_dn: np.ndarray  # uint8 / uint16 written to disk
     truth: dict

@@ -69,6 +69,9 @@ def _small_conv(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 def line_kernel(psf: EyePSF, pitch: float, pupil_mm: float | None, wavelength_nm: float,
                 cone_sigma_arcmin: float) -> np.ndarray:
+    """The PSF resampled to ``pitch`` (arcmin per px), convolved with the Airy pattern of a
+    ``pupil_mm`` pupil at ``wavelength_nm`` if given and a Gaussian of
+    ``cone_sigma_arcmin`` if > 0; normalised to sum 1."""
     c = (psf.psf.shape[0] // 2, psf.psf.shape[1] // 2)
     k = resample_psf(psf.psf, psf.arcmin_per_px, pitch, centre_px=c)
     if pupil_mm:

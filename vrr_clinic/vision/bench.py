@@ -114,6 +114,9 @@ def _err(out: np.ndarray, ref: np.ndarray, e_in: float) -> tuple[float, float]:
 
 def run_convolve_benchmark(width: int = 2048, height: int = 1024, psf_size: int = 256,
                            repeats: int = 5, log=None) -> dict:
+    """Time :func:`convolve` variants on a ``width`` x ``height`` night-driving scene with a
+    ``psf_size`` kernel against a long-double reference (``repeats`` runs after a warm-up);
+    returns a dict with one row per method (median / min seconds, max relative error, ...)."""
     from .scene import night_driving
 
     say = log or (lambda *_: None)

@@ -31,6 +31,8 @@ def charts_dir() -> Path:
 
 
 def find_definition(name_or_path: str) -> Path:
+    """Path of a chart definition: ``name_or_path`` if it is a ``.toml`` or existing path, else
+    ``charts/<name>.toml``; UserError if not found."""
     p = Path(name_or_path)
     if p.suffix == ".toml" or p.exists():
         if not p.is_file():
@@ -43,6 +45,8 @@ def find_definition(name_or_path: str) -> Path:
 
 
 def load_toml(name_or_path: str) -> dict:
+    """Parse the chart definition :func:`find_definition` finds into a dict; UserError on bad
+    TOML."""
     p = find_definition(name_or_path)
     try:
         return tomllib.loads(p.read_text(encoding="utf-8"))
@@ -80,12 +84,17 @@ def logmar_to_snellen(logmar: float) -> str:
 
 @dataclass
 class ChartLine:
+    """One chart line: its letters and minimum angle of resolution (arcmin) at the design
+    distance."""
     letters: str
     mar_design_arcmin: float
 
 
 @dataclass
 class ChartSpec:
+    """A chart definition: kind, design distance (m), lines, letter / line gaps (in letter
+    sizes; ``line_gap`` may be ``"next"``), margin (in largest-letter sizes), luminance
+    (cd/m^2) and contrast."""
     name: str
     kind: str
     design_distance_m: float
@@ -98,6 +107,8 @@ class ChartSpec:
 
     @classmethod
     def from_dict(cls, d: dict) -> ChartSpec:
+        """Build a chart spec from a parsed definition (logMAR or Snellen lines); UserError if
+        the definition is bad."""
         try:
             kind = d.get("kind", "snellen")
             if kind == "logmar":
@@ -159,11 +170,14 @@ class ChartSpec:
 
     @classmethod
     def load(cls, name_or_path: str) -> ChartSpec:
+        """Load a chart by name or path (:func:`load_toml`, then :meth:`from_dict`)."""
         return cls.from_dict(load_toml(name_or_path))
 
 
 @dataclass
 class PlacedLetter:
+    """A letter placed on a rendered chart: line index, letter, top-left corner and size (px),
+    and its logMAR at the viewing distance."""
     line: int
     letter: str
     x0_px: float
@@ -174,6 +188,8 @@ class PlacedLetter:
 
 @dataclass
 class RenderedChart:
+    """A rendered chart: the HDR image, the placed letters, each line's logMAR and the ink
+    coverage (0…1, H x W)."""
     image: HDRImage
     letters: list[PlacedLetter] = field(default_factory=list)
     line_logmar: list[float] = field(default_factory=list)

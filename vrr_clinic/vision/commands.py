@@ -253,6 +253,8 @@ def bench_convolve(
 
 
 def register(app: typer.Typer, bench: typer.Typer) -> None:
+    """Add the ``chart``, ``scene``, ``simulate`` and ``acuity`` commands to ``app`` and
+    ``convolve`` to ``bench``."""
     app.command("chart")(chart)
     app.command("scene")(scene)
     app.command("simulate")(simulate_cmd)

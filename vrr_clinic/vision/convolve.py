@@ -261,11 +261,14 @@ class SpectrumCache:
 
     @staticmethod
     def digest(k: np.ndarray) -> str:
+        """Hex digest (BLAKE2b, 16 bytes) of a kernel's bytes and shape."""
         k = np.ascontiguousarray(k)
         return hashlib.blake2b(k.tobytes() + str(k.shape).encode(), digest_size=16).hexdigest()
 
     def get(self, k: np.ndarray, shape: tuple[int, int], dtype, workers: int,
             digest: str | None = None) -> np.ndarray:
+        """rfft2 spectrum of kernel ``k`` padded to ``shape`` in ``dtype`` from the LRU cache,
+        computed and stored (evicting the oldest) on a miss."""
         key = (digest or self.digest(k), shape, np.dtype(dtype).str)
         spec = self._d.get(key)
         if spec is not None:
@@ -280,6 +283,7 @@ class SpectrumCache:
         return spec
 
     def clear(self) -> None:
+        """Empty the cache."""
         self._d.clear()
 
 
@@ -287,6 +291,8 @@ DEFAULT_CACHE = SpectrumCache()
 
 
 def padded_shape(H: int, W: int, kh: int, kw: int) -> tuple[int, int]:
+    """FFT shape (rows, cols) for linear convolution of an H x W image with a kh x kw kernel:
+    ``next_fast_len`` of H + kh - 1 and W + kw - 1."""
     return (sfft.next_fast_len(H + kh - 1, real=True), sfft.next_fast_len(W + kw - 1, real=True))
 
 
@@ -937,6 +943,7 @@ def release_workspace() -> None:
 
 @dataclass
 class ConvolutionResult:
+    """A convolved image and a dict of how it was computed."""
     image: np.ndarray
     info: dict
 

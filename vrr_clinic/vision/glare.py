@@ -133,10 +133,12 @@ class GlareModel:
 
     @property
     def theta_min_deg(self) -> float:
+        """Smallest glare angle the model covers (deg): 0.1 for ``cie``, else 0."""
         return 0.1 if self.model == "cie" else 0.0
 
     @property
     def theta_max_deg(self) -> float:
+        """Largest glare angle the model covers (deg): 100 for ``cie``, else 90."""
         return 100.0 if self.model == "cie" else 90.0
 
     def tail_density(self, theta_deg: np.ndarray) -> np.ndarray:
@@ -237,6 +239,9 @@ def _far_total(model: GlareModel, R: int, pitch_arcmin: float, D: int) -> float:
 
 @dataclass
 class GlareKernel:
+    """A glare PSF split for convolution: the full-resolution near kernel ((K, K) or
+    (C, K, K)), the optional far field, the applied / near / far / full-range energy fractions
+    and the near-kernel radius (px)."""
     near: np.ndarray          # (K, K) or (C, K, K), full resolution
     far: FarField | None
     fraction: float           # glare energy fraction applied (near tail + far)

@@ -44,10 +44,12 @@ class HDRImage:
 
     @property
     def shape(self) -> tuple[int, int]:
+        """(height, width) in pixels."""
         return int(self.data.shape[0]), int(self.data.shape[1])
 
     @property
     def is_rgb(self) -> bool:
+        """True for a 3-D (H, W, 3) RGB image, False for a luminance (H, W) image."""
         return self.data.ndim == 3
 
     def luminance(self) -> np.ndarray:

@@ -42,6 +42,7 @@ class EyePSF:
     figures: dict = field(default_factory=dict)
 
     def kernel(self, use_rgb: bool) -> np.ndarray:
+        """The RGB PSF if ``use_rgb`` and one exists, else the luminance PSF."""
         return self.rgb if (use_rgb and self.rgb is not None) else self.psf
 
 

@@ -26,6 +26,8 @@ from .psfs import EyePSF
 
 @dataclass
 class Simulation:
+    """A simulated retinal image, its info dict, the near kernel applied ((K, K) or
+    (3, K, K)) and the glare kernel, if any."""
     image: HDRImage
     info: dict
     kernel: np.ndarray          # near kernel actually applied ((K, K) or (3, K, K))
@@ -46,6 +48,8 @@ def _bright_sources(data: np.ndarray, threshold: float | None) -> int:
 
 
 def kernel_at_pitch(psf: EyePSF, image: HDRImage, use_rgb: bool = True) -> np.ndarray:
+    """The eye PSF (RGB if ``use_rgb`` and the image is RGB) resampled to the image's
+    arcmin per px, centred."""
     k = psf.kernel(use_rgb and image.is_rgb)
     c = (k.shape[-2] // 2, k.shape[-1] // 2)
     return resample_psf(k, psf.arcmin_per_px, image.arcmin_per_px, centre_px=c)
@@ -111,6 +115,8 @@ def applied_psf(sim: Simulation, image: HDRImage) -> tuple[np.ndarray, np.ndarra
 
 
 def export_psf(path: str | Path, sim: Simulation, image: HDRImage) -> Path:
+    """Save the whole applied PSF (:func:`applied_psf`: ``psf``, ``psf_rgb`` if RGB), the
+    pitch ``arcmin_per_px`` and ``glare_fraction`` to a compressed ``.npz``; returns its path."""
     lum, rgb = applied_psf(sim, image)
     arrays = {"psf": lum, "arcmin_per_px": np.float64(image.arcmin_per_px),
               "glare_fraction": np.float64(sim.info.get("glare_fraction", 0.0))}

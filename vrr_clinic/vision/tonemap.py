@@ -30,6 +30,8 @@ KEY = 0.18
 
 
 def adaptation_luminance(image: HDRImage) -> float:
+    """Adaptation luminance (cd/m^2): the image's positive ``adaptation_cd_m2`` metadata, else
+    the log-mean of its luminance (offset 1e-4)."""
     v = image.meta.get("adaptation_cd_m2")
     if v is not None:
         try:
@@ -43,6 +45,7 @@ def adaptation_luminance(image: HDRImage) -> float:
 
 
 def srgb_encode(v: np.ndarray) -> np.ndarray:
+    """Encode linear values to sRGB (clipped to 0…1 first)."""
     v = np.clip(v, 0.0, 1.0)
     return np.where(v <= 0.0031308, 12.92 * v, 1.055 * np.power(v, 1 / 2.4) - 0.055)
 
@@ -79,6 +82,8 @@ def tonemap(image: HDRImage, adaptation_cd_m2: float | None = None,
 
 
 def write_png(path: str | Path, rgb8: np.ndarray) -> Path:
+    """Write an (H, W, 3) RGB uint8 image as PNG (atomically); returns the path. UserError if
+    OpenCV cannot write it."""
     import cv2
 
     with atomic_path(path, suffix=".png") as tmp:
