@@ -323,11 +323,9 @@ def save_map_png(path, maps: TopoMaps, kind: str = "axial", scale: str = "absolu
     on the Smolek-Klyce 1.5 D scale 28.0-65.5 D; elevation on +-40 um in 2.5 um steps) or
     ``normalized`` (1.5 D / data-range steps covering the map's own range).
     """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.colors import BoundaryNorm, ListedColormap
+    from matplotlib.figure import Figure
 
     from vrr_clinic.errors import atomic_path
 
@@ -364,7 +362,11 @@ def save_map_png(path, maps: TopoMaps, kind: str = "axial", scale: str = "absolu
     cmap = ListedColormap(colours).with_extremes(under=colours[0], over=colours[-1],
                                                  bad=(1, 1, 1, 0))
     norm = BoundaryNorm(levels, cmap.N)
-    fig, ax = plt.subplots(figsize=(7.2, 6.0), dpi=110)
+    # fixed margins instead of tight_layout (which draws the whole figure an extra time)
+    fig = Figure(figsize=(7.2, 6.0), dpi=110)  # no pyplot: no global state, cheaper import
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot()
+    fig.subplots_adjust(left=0.09, right=0.86, bottom=0.09, top=0.91)
     ext = [maps.x_mm[0], maps.x_mm[-1], maps.y_mm[0], maps.y_mm[-1]]
     im = ax.imshow(data, origin="lower", extent=ext, cmap=cmap, norm=norm,
                    interpolation="nearest")
@@ -382,10 +384,8 @@ def save_map_png(path, maps: TopoMaps, kind: str = "axial", scale: str = "absolu
     extra = f", BFS R = {maps.bfs_radius_mm:.2f} mm over {maps.bfs_zone_mm:g} mm" \
         if kind == "elevation" else ""
     ax.set_title((title + "\n" if title else "") + f"{kind} map{extra}", fontsize=9)
-    fig.tight_layout()
     with atomic_path(path, suffix=".png") as tmp:
         fig.savefig(tmp, format="png")
-    plt.close(fig)
 
 
 def save_all_maps(directory, maps: TopoMaps, scale: str = "absolute",
