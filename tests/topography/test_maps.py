@@ -160,3 +160,25 @@ def test_map_png_written(tmp_path):
     for f in files:
         img = mpimg.imread(f)
         assert img.shape[0] > 300 and img.std() > 0.05
+
+
+def test_parallel_map_writers_draw_the_same_pngs(tmp_path):
+    """`vrr topo analyze --maps-dir` draws the four PNGs in helper processes started before the
+    analysis; the pixels must equal the serial path's, and a failed write comes back as a
+    one-line UserError instead of a traceback."""
+    import matplotlib.image as mpimg
+
+    from vrr_clinic.errors import UserError
+
+    m = maps.compute_maps(Conic(7.6, -0.3), half_width_mm=4.5, step_mm=0.1)
+    serial = maps.save_all_maps(tmp_path / "serial", m, title="t")
+    parallel = maps.save_all_maps(tmp_path / "parallel", m, title="t",
+                                  writers=maps.MapWriters(2))
+    for a, b in zip(serial, parallel, strict=True):
+        np.testing.assert_array_equal(mpimg.imread(a), mpimg.imread(b))
+    w = maps.MapWriters(1)
+    bad = tmp_path / "file"
+    bad.write_text("x")
+    with pytest.raises(UserError, match="could not write a map PNG"):
+        w.run([(bad / "axial.png", m, "axial", "absolute", None)])
+    maps.MapWriters(2).close()  # never given jobs: exits cleanly

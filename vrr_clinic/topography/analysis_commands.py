@@ -132,7 +132,6 @@ def register_analysis(topo: typer.Typer) -> None:
         as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
     ) -> None:
         """Reconstruct the cornea from a Placido image: Sim-K, Q, indices, maps."""
-        from vrr_clinic.cliutil import emit
         from vrr_clinic.errors import UserError, require_file
 
         require_file(image, "image")
@@ -146,33 +145,18 @@ def register_analysis(topo: typer.Typer) -> None:
             raise UserError("--uncertainty needs --method spline")
         if base not in ("auto", "toric", "biconic", "conic"):
             raise UserError("--base must be auto, toric, biconic or conic")
-        a = analyze_image_full(image, device, knots_mm=_parse_knots(knots), method=method,
-                               z_apex_mm=apex_offset_um * 1e-3, base=base)
-        out, surf = a["out"], a["rec"].surface
-        unc = None
-        if uncertainty:
-            from .uncertainty import analyze_uncertainty, json_ready
+        writers = None
+        if maps_dir is not None:
+            from .maps import MapWriters
 
-            unc = analyze_uncertainty(a["dev"], a["edges"], a["rec"],
-                                      quality=uncertainty_quality, seed=seed)
-            extra = json_ready(unc)
-            # posterior summaries of numbers already reported keep the plain keys intact
-            for k in [k for k in extra if k in out]:
-                out.setdefault("posterior", {})[k] = extra.pop(k)
-            out.update(extra)
-        _write_outputs(out, surf, export_surface, maps_dir, scale, title=Path(image).name)
-        if unc is not None:
-            if export_surface is not None:
-                from .uncertainty import add_sd_to_npz
-
-                add_sd_to_npz(export_surface, unc)
-            if maps_dir is not None:
-                from .uncertainty_plot import save_sd_map_png
-
-                sd_png = Path(maps_dir) / "sd.png"
-                save_sd_map_png(sd_png, unc)
-                out["sd_map"] = str(sd_png)
-        emit(out, as_json, title="topography analysis")
+            writers = MapWriters()  # import matplotlib on the other core meanwhile
+        try:
+            _analyze_and_write(image, device, knots, method, apex_offset_um, base, uncertainty,
+                               uncertainty_quality, seed, export_surface, maps_dir, scale,
+                               writers, as_json)
+        finally:
+            if writers is not None:
+                writers.close()
 
     @topo.command("import")
     def import_cmd(
@@ -258,7 +242,43 @@ def register_bench(bench: typer.Typer) -> None:
         emit(res, as_json, title="vrr bench reconstruct")
 
 
-def _write_outputs(out, surf, export_surface, maps_dir, scale, title):
+def _analyze_and_write(image, device, knots, method, apex_offset_um, base, uncertainty,
+                       uncertainty_quality, seed, export_surface, maps_dir, scale, writers,
+                       as_json):
+    """The body of ``vrr topo analyze`` after option checks (map PNGs through ``writers``)."""
+    from vrr_clinic.cliutil import emit
+
+    a = analyze_image_full(image, device, knots_mm=_parse_knots(knots), method=method,
+                           z_apex_mm=apex_offset_um * 1e-3, base=base)
+    out, surf = a["out"], a["rec"].surface
+    unc = None
+    if uncertainty:
+        from .uncertainty import analyze_uncertainty, json_ready
+
+        unc = analyze_uncertainty(a["dev"], a["edges"], a["rec"],
+                                  quality=uncertainty_quality, seed=seed)
+        extra = json_ready(unc)
+        # posterior summaries of numbers already reported keep the plain keys intact
+        for k in [k for k in extra if k in out]:
+            out.setdefault("posterior", {})[k] = extra.pop(k)
+        out.update(extra)
+    _write_outputs(out, surf, export_surface, maps_dir, scale, title=Path(image).name,
+                   writers=writers)
+    if unc is not None:
+        if export_surface is not None:
+            from .uncertainty import add_sd_to_npz
+
+            add_sd_to_npz(export_surface, unc)
+        if maps_dir is not None:
+            from .uncertainty_plot import save_sd_map_png
+
+            sd_png = Path(maps_dir) / "sd.png"
+            save_sd_map_png(sd_png, unc)
+            out["sd_map"] = str(sd_png)
+    emit(out, as_json, title="topography analysis")
+
+
+def _write_outputs(out, surf, export_surface, maps_dir, scale, title, writers=None):
     if export_surface is not None:
         from .reconstruct import export_surface_npz
 
@@ -269,4 +289,4 @@ def _write_outputs(out, surf, export_surface, maps_dir, scale, title):
 
         m = compute_maps(surf, half_width_mm=5.0, step_mm=0.05)  # NaN outside the zone
         out["bfs_radius_mm"] = m.bfs_radius_mm
-        out["maps"] = save_all_maps(maps_dir, m, scale, title)
+        out["maps"] = save_all_maps(maps_dir, m, scale, title, writers=writers)

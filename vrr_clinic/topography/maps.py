@@ -388,17 +388,80 @@ def save_map_png(path, maps: TopoMaps, kind: str = "axial", scale: str = "absolu
         fig.savefig(tmp, format="png")
 
 
+def _map_worker(conn) -> None:
+    """Child process of :class:`MapWriters`: import matplotlib at once (while the parent is
+    still analysing), then draw the ``save_map_png`` jobs it is sent and answer ``None`` or
+    the error text."""
+    import matplotlib.backends.backend_agg  # noqa: F401
+    import matplotlib.figure  # noqa: F401
+
+    try:
+        jobs = conn.recv()
+    except EOFError:
+        return
+    try:
+        for job in jobs or ():
+            save_map_png(*job)
+        conn.send(None)
+    except Exception as exc:  # handed to the parent, which raises it
+        conn.send(f"{type(exc).__name__}: {exc}")
+
+
+class MapWriters:
+    """Processes that import matplotlib while the caller computes, then draw map PNGs in
+    parallel, one process per core (drawing, not the analysis, dominates ``vrr topo analyze
+    --maps-dir``). Start them early; :func:`save_all_maps` uses them when given."""
+
+    def __init__(self, n: int | None = None):
+        import multiprocessing as mp
+        import os
+
+        n = min(2, os.cpu_count() or 1) if n is None else n
+        ctx = mp.get_context("spawn")
+        self._procs = []
+        for _ in range(n):
+            parent, child = ctx.Pipe()
+            proc = ctx.Process(target=_map_worker, args=(child,), daemon=True)
+            proc.start()
+            self._procs.append((proc, parent))
+
+    def run(self, jobs: list[tuple]) -> None:
+        """Draw ``jobs`` (argument tuples of :func:`save_map_png`) across the processes."""
+        k = len(self._procs)
+        for i, (_, conn) in enumerate(self._procs):
+            conn.send(jobs[i::k])
+        errors = [conn.recv() for _, conn in self._procs]
+        self.close()
+        bad = [e for e in errors if e]
+        if bad:
+            from vrr_clinic.errors import UserError
+
+            raise UserError(f"could not write a map PNG: {bad[0]}")
+
+    def close(self) -> None:
+        """Stop the processes (those never given jobs exit on the closed pipe)."""
+        for proc, conn in self._procs:
+            conn.close()
+            proc.join(timeout=5)
+            if proc.is_alive():
+                proc.terminate()
+        self._procs = []
+
+
 def save_all_maps(directory, maps: TopoMaps, scale: str = "absolute",
-                  title: str | None = None) -> list[str]:
+                  title: str | None = None, writers: MapWriters | None = None) -> list[str]:
     """Write axial, tangential, refractive and elevation PNGs into ``directory`` (created if
-    needed) with :func:`save_map_png`; returns the file paths."""
+    needed) with :func:`save_map_png`, in parallel through ``writers`` when given (each PNG
+    still written atomically); returns the file paths."""
     from pathlib import Path
 
     d = Path(directory)
     d.mkdir(parents=True, exist_ok=True)
-    out = []
-    for kind in ("axial", "tangential", "refractive", "elevation"):
-        p = d / f"{kind}.png"
-        save_map_png(p, maps, kind, scale, title)
-        out.append(str(p))
-    return out
+    kinds = ("axial", "tangential", "refractive", "elevation")
+    jobs = [(d / f"{kind}.png", maps, kind, scale, title) for kind in kinds]
+    if writers is not None:
+        writers.run(jobs)
+    else:
+        for job in jobs:
+            save_map_png(*job)
+    return [str(job[0]) for job in jobs]
