@@ -130,6 +130,10 @@ def _bspline_weights(t):
     return w0, w1, w2, w3, d0, d1, d2, d3
 
 
+#: public, numba-callable name (the topography stage's fitting kernels use the same basis)
+bspline_weights = _bspline_weights
+
+
 @njit(cache=True, error_model="numpy")
 def _bspline_eval(aux, off, x, y):
     """Value and gradient of the B-spline residual; ok=False outside the spline domain."""

@@ -7,6 +7,8 @@ import math
 import numba as nb
 import numpy as np
 
+from vrr_clinic.optics.kernel import bspline_weights
+
 
 @nb.njit(cache=True)
 def spline_sag_grad(coeffs, x0, y0, h, x, y, out_s, out_sx, out_sy):
@@ -25,22 +27,11 @@ def spline_sag_grad(coeffs, x0, y0, h, x, y, out_s, out_sx, out_sy):
         iy = int(math.floor(ty))
         u = tx - ix
         v = ty - iy
-        wx0 = (1 - u) ** 3 / 6
-        wx1 = (3 * u**3 - 6 * u**2 + 4) / 6
-        wx2 = (-3 * u**3 + 3 * u**2 + 3 * u + 1) / 6
-        wx3 = u**3 / 6
-        dx0 = -((1 - u) ** 2) / 2 * inv
-        dx1 = (3 * u**2 - 4 * u) / 2 * inv
-        dx2 = (-3 * u**2 + 2 * u + 1) / 2 * inv
-        dx3 = u**2 / 2 * inv
-        wy0 = (1 - v) ** 3 / 6
-        wy1 = (3 * v**3 - 6 * v**2 + 4) / 6
-        wy2 = (-3 * v**3 + 3 * v**2 + 3 * v + 1) / 6
-        wy3 = v**3 / 6
-        dy0 = -((1 - v) ** 2) / 2 * inv
-        dy1 = (3 * v**2 - 4 * v) / 2 * inv
-        dy2 = (-3 * v**2 + 2 * v + 1) / 2 * inv
-        dy3 = v**2 / 2 * inv
+        # the optics core's uniform cubic basis (derivatives w.r.t. the cell coordinate)
+        wx0, wx1, wx2, wx3, dx0, dx1, dx2, dx3 = bspline_weights(u)
+        wy0, wy1, wy2, wy3, dy0, dy1, dy2, dy3 = bspline_weights(v)
+        dx0, dx1, dx2, dx3 = dx0 * inv, dx1 * inv, dx2 * inv, dx3 * inv
+        dy0, dy1, dy2, dy3 = dy0 * inv, dy1 * inv, dy2 * inv, dy3 * inv
         s = 0.0
         sx = 0.0
         sy = 0.0
