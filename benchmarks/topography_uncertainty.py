@@ -17,6 +17,11 @@
 * sharp: narrower intervals for a sharper image (0.1 vs 0.3 px); wider where the cornea is
   half hidden (upper lid).
 * quality: interval accuracy against run time for the fast / standard / high presets.
+* image_spread: the CLI's path (``vrr topo synth`` image -> detection -> reconstruction ->
+  uncertainty) for the bundled surfaces over ``--repeats`` noise seeds: bias, spread,
+  reported SD (total and at fixed exam geometry) and coverage.
+* image_coverage: the coverage part's random corneas through the image path (synth image
+  with random noise and blur -> detection -> reconstruction -> uncertainty).
 """
 
 from __future__ import annotations
@@ -108,7 +113,7 @@ def part_spread(dev, meridians, quality, repeats=8, eyes=(1, 2, 0), modes=("nois
                 kw["prior"] = NuisancePrior(
                     working_distance_sd_mm=1e-6 * std.working_distance_sd_mm,
                     camera_scale_sd=1e-6 * std.camera_scale_sd)
-            est, sd, t = [], [], []
+            est, sd, sd_fix, t = [], [], [], []
             for r in range(repeat_start, repeat_start + repeats):
                 e_r = eye
                 if mode == "exam":
@@ -119,6 +124,7 @@ def part_spread(dev, meridians, quality, repeats=8, eyes=(1, 2, 0), modes=("nois
                               noise_seed=100 + r, n_elev=5, knots_mm=knots_mm, **kw)
                 est.append(o["result"]["simk_estimate"]["k2_D"])
                 sd.append(o["k2_sd"])
+                sd_fix.append(o["result"]["simk_sd_components"]["fixed_geometry"]["k2_D"])
                 t.append(o["seconds_uncertainty"])
             spread = float(np.std(est, ddof=1))
             truth = o["truth_k2_D"]
@@ -128,6 +134,7 @@ def part_spread(dev, meridians, quality, repeats=8, eyes=(1, 2, 0), modes=("nois
                         "knots_mm": list(knots_mm),
                         "spread_k2_D": spread, "bias_k2_D": bias, "rmse_k2_D": rmse,
                         "reported_sd_k2_D": float(np.mean(sd)),
+                        "reported_sd_fixed_geometry_k2_D": float(np.mean(sd_fix)),
                         "ratio": float(np.mean(sd) / spread),
                         "ratio_to_rmse": float(np.mean(sd) / rmse),
                         "ratio_rel_err": float(1 / np.sqrt(2 * (repeats - 1))),
@@ -316,6 +323,134 @@ def part_image(dev, quality, noise_dn=(2.0,), seeds=(0, 1)):
     return rows
 
 
+def part_image_spread(quality, repeats=16, surfaces=("post_lasik", "normal", "toric",
+                                                    "keratoconus", "irregular"), noise_dn=2.0,
+                      aligned=False):
+    """What a user of the CLI sees: ``vrr topo synth`` images of the bundled surfaces with
+    ``repeats`` seeds (each a new exam: new image noise and, unless ``aligned``, a new axial
+    position drawn from the device's positioning tolerance) -> ``analyze_image_full``
+    (the body of ``vrr topo analyze``) -> uncertainty. Per surface: bias and spread of the
+    K1 / K2 estimate, mean reported SD (total and with the exam geometry fixed,
+    ``simk_sd_components``) and the coverage of the 95 % intervals."""
+    from importlib import resources
+
+    from vrr_clinic.topography.analysis_commands import analyze_image_full
+    from vrr_clinic.topography.maps import simk
+    from vrr_clinic.topography.surface_file import parse_surface_toml
+    from vrr_clinic.topography.synth import SynthOptions, render
+    from vrr_clinic.topography.uncertainty import analyze_uncertainty
+
+    root = resources.files("vrr_clinic.topography") / "data" / "surfaces"
+    table = []
+    for name in surfaces:
+        spec = parse_surface_toml((root / f"{name}.toml").read_text())
+        st = simk(spec.to_surface())
+        rows = []
+        for sd in range(repeats):
+            img = render(spec, "default", SynthOptions(
+                noise=noise_dn, seed=sd, truth=False, vertex_offset_um=0.0 if aligned else None))
+            a = analyze_image_full(img.image_dn, "default")
+            u = analyze_uncertainty(a["dev"], a["edges"], a["rec"], quality=quality, seed=sd)
+            rows.append(u)
+        summ = {"surface": name, "repeats": repeats, "noise_dn": noise_dn, "aligned": aligned}
+        for key in ("k1_D", "k2_D"):
+            est = np.array([u["simk_estimate"][key] for u in rows])
+            sd_t = np.array([u["simk_sd"][key] for u in rows])
+            sd_f = np.array([u["simk_sd_components"]["fixed_geometry"][key] for u in rows])
+            cover = [u["simk_ci95"][key][0] <= st[key] <= u["simk_ci95"][key][1] for u in rows]
+            spread = float(np.std(est, ddof=1))
+            summ[key] = {"truth": st[key], "bias": float(est.mean() - st[key]),
+                         "spread": spread, "sd_total": float(sd_t.mean()),
+                         "sd_fixed_geometry": float(sd_f.mean()),
+                         "sd_over_spread": float(sd_t.mean() / spread),
+                         "fixed_sd_over_spread": float(sd_f.mean() / spread),
+                         "coverage": float(np.mean(cover))}
+        summ["geometry_fraction_k2"] = float(np.mean(
+            [u["simk_sd_components"]["geometry_fraction_k2"] for u in rows]))
+        summ["seconds_median"] = float(np.median([u["mcmc"]["seconds"] for u in rows]))
+        print(json.dumps(summ), flush=True)
+        table.append(summ)
+    return table
+
+
+def part_image_coverage(quality, n_eyes=50, seed=0, n_elev=40, aligned=False):
+    """Coverage through the CLI's image path: the coverage part's random corneas (all five
+    kinds, random decentration) rendered by ``vrr topo synth`` (axial position drawn from the
+    device's positioning tolerance unless ``aligned``, image noise
+    1-4 grey levels, blur 0.5-1.2 px, random seed) -> detection -> reconstruction ->
+    uncertainty; do the 95 % intervals of K1, K2 and the elevation hold the truth?"""
+    from vrr_clinic.topography.analysis_commands import analyze_image_full
+    from vrr_clinic.topography.maps import simk
+    from vrr_clinic.topography.reconstruct import inside_zone
+    from vrr_clinic.topography.surface_file import parse_surface_toml
+    from vrr_clinic.topography.synth import SynthOptions, render
+    from vrr_clinic.topography.uncertainty import analyze_uncertainty
+    from vrr_clinic.topography.uncertainty_study import Displaced, synthetic_eye
+
+    rows = []
+    for i in range(n_eyes):
+        eye = synthetic_eye(i, seed=seed)
+        g = np.random.default_rng(np.random.SeedSequence([seed, i, 4242]))
+        noise_dn, blur = float(g.uniform(1.0, 4.0)), float(g.uniform(0.5, 1.2))
+        spec = parse_surface_toml(eye.spec_toml)
+        dec = tuple(float(v) for v in eye.decenter_mm)
+        truth = Displaced(spec.to_surface(), *dec)  # device frame, axis point at z = 0
+        st = simk(truth)
+        img = render(spec, "default", SynthOptions(noise=noise_dn, blur_px=blur, seed=i,
+                                                   decenter_mm=dec, truth=False,
+                                                   vertex_offset_um=0.0 if aligned else None))
+        t0 = time.perf_counter()
+        a = analyze_image_full(img.image_dn, "default")
+        u = analyze_uncertainty(a["dev"], a["edges"], a["rec"], quality=quality, seed=i,
+                                keep_draws=True)
+        ci = u["simk_ci95"]
+        rec = a["rec"]
+        # elevation at random measured points within 8 mm (as in uncertainty_study.study_eye)
+        rng = np.random.default_rng(np.random.SeedSequence([seed, i, 77]))
+        pts = []
+        while len(pts) < n_elev:
+            x, y = rng.uniform(-4, 4, 2)
+            if np.hypot(x, y) <= 4 and inside_zone(rec.surface, np.array([x]), np.array([y]))[0]:
+                pts.append((x, y))
+        px, py = np.array(pts).T
+        model = u["_draws"]["model"]
+        H = (model.height_design(px, py) @ u["_draws"]["coeffs"].T).T
+        zt = truth.sag(px, py) - rec.surface.sag(px, py) + rec.surface.residual(px, py)
+        lo, hi = np.quantile(H, [0.025, 0.975], axis=0)
+        row = {"kind": eye.kind, "noise_dn": noise_dn, "blur_px": blur,
+               "truth_k1_D": st["k1_D"], "truth_k2_D": st["k2_D"],
+               "k1_ci": ci["k1_D"], "k2_ci": ci["k2_D"],
+               "k1_in": bool(ci["k1_D"][0] <= st["k1_D"] <= ci["k1_D"][1]),
+               "k2_in": bool(ci["k2_D"][0] <= st["k2_D"] <= ci["k2_D"][1]),
+               "k2_sd": u["simk_sd"]["k2_D"],
+               "k2_err": u["simk_estimate"]["k2_D"] - st["k2_D"],
+               "k1_err": u["simk_estimate"]["k1_D"] - st["k1_D"],
+               "elev_in": ((zt >= lo) & (zt <= hi)).tolist(),
+               "ess": u["mcmc"]["ess"], "seconds": time.perf_counter() - t0}
+        rows.append(row)
+        print(f"[{i}] {eye.kind:<12} k1 {row['k1_in']!s:5} k2 {row['k2_in']!s:5} "
+              f"elev {np.mean(row['elev_in']):.2f} k2 err {row['k2_err']:+.4f} sd "
+              f"{row['k2_sd']:.4f} t {row['seconds']:.1f}s", flush=True)
+    el = np.concatenate([r["elev_in"] for r in rows])
+    summary = {"eyes": n_eyes, "seed": seed, "quality": quality, "aligned": aligned,
+               "coverage_k1": float(np.mean([r["k1_in"] for r in rows])),
+               "coverage_k2": float(np.mean([r["k2_in"] for r in rows])),
+               "coverage_elevation": float(np.mean(el)), "n_elevation": int(el.size),
+               "seconds_median": float(np.median([r["seconds"] for r in rows])),
+               "ess_min": float(min(r["ess"] for r in rows)), "by_kind": {}}
+    for kind in sorted({r["kind"] for r in rows}):
+        rr = [r for r in rows if r["kind"] == kind]
+        summary["by_kind"][kind] = {
+            "n": len(rr), "k1": float(np.mean([r["k1_in"] for r in rr])),
+            "k2": float(np.mean([r["k2_in"] for r in rr])),
+            "elevation": float(np.mean(np.concatenate([r["elev_in"] for r in rr]))),
+            "k1_err_rms": float(np.sqrt(np.mean([r["k1_err"] ** 2 for r in rr]))),
+            "k2_err_rms": float(np.sqrt(np.mean([r["k2_err"] ** 2 for r in rr]))),
+            "k2_sd_median": float(np.median([r["k2_sd"] for r in rr]))}
+    print(json.dumps(summary, indent=1), flush=True)
+    return summary, rows
+
+
 def main(argv=None):
     from vrr_clinic.topography.device import load_device
 
@@ -335,6 +470,9 @@ def main(argv=None):
                     help="first repeat index of the spread part (noise seed 100 + r)")
     ap.add_argument("--knots", default="1.2,0.5",
                     help="reconstruction knots of the coverage and spread parts (CLI default)")
+    ap.add_argument("--aligned", action="store_true",
+                    help="image parts: every synthetic exam perfectly aligned (no positioning "
+                         "error)")
     a = ap.parse_args(argv)
     dev = load_device("default")
     knots = tuple(float(v) for v in a.knots.split(","))
@@ -361,6 +499,11 @@ def main(argv=None):
         out["quality"] = part_quality(dev, a.meridians)
     if "image" in parts:
         out["image"] = part_image(dev, a.quality)
+    if "image_coverage" in parts:
+        out["image_coverage"], out["image_coverage_rows"] = part_image_coverage(
+            a.quality, n_eyes=a.eyes, seed=a.seed, aligned=a.aligned)
+    if "image_spread" in parts:
+        out["image_spread"] = part_image_spread(a.quality, repeats=a.repeats, aligned=a.aligned)
     with open(a.out, "w") as fh:
         json.dump(out, fh, indent=1, default=lambda v: v.tolist() if hasattr(v, "tolist")
                   else (bool(v) if isinstance(v, np.bool_) else float(v)))

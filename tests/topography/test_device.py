@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import math
+from importlib.resources import files
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -118,4 +120,24 @@ def test_bad_device_files(tmp_path):
         load_device(p)
     p.write_text("not toml [")
     with pytest.raises(UserError, match="TOML"):
+        load_device(p)
+
+
+def test_positioning_and_calibration_tolerances(tmp_path):
+    """The default device states its tolerances (the uncertainty priors and the synthetic
+    exams' positioning); a file may change them, and impossible values are refused."""
+    from vrr_clinic.topography.uncertainty_model import NuisancePrior
+
+    d = load_device("default")
+    assert (d.positioning_sd_mm, d.calibration_scale_sd) == (0.003, 5e-5)
+    pr = NuisancePrior.for_device(d)
+    assert (pr.working_distance_sd_mm, pr.camera_scale_sd) == (0.003, 5e-5)
+    text = (Path(str(files("vrr_clinic.topography") / "data" / "devices" / "default.toml"))
+            .read_text())
+    p = tmp_path / "handheld.toml"
+    p.write_text(text.replace("positioning_sd_mm = 0.003", "positioning_sd_mm = 0.1"))
+    assert load_device(p).positioning_sd_mm == 0.1
+    assert NuisancePrior.for_device(load_device(p)).working_distance_sd_mm == 0.1
+    p.write_text(text.replace("positioning_sd_mm = 0.003", "positioning_sd_mm = -0.01"))
+    with pytest.raises(UserError, match="positioning_sd_mm"):
         load_device(p)

@@ -15,7 +15,7 @@ from vrr_clinic.topography.device import load_device
 from vrr_clinic.topography.rings import detect_rings, estimate_noise, load_image, to_gray
 from vrr_clinic.topography.rings_eval import evaluate_detection
 from vrr_clinic.topography.surface_file import Bump, SurfaceSpec, ZernikeTerm
-from vrr_clinic.topography.synth import Scene, SynthOptions, render
+from vrr_clinic.topography.synth import SynthOptions, render, scene_for
 
 SURFACES = {
     "normal": SurfaceSpec(7.8, 7.8, -0.2, -0.2),
@@ -33,7 +33,7 @@ def _run(spec, **kw):
     opts = SynthOptions(**kw)
     res = render(spec, DEV, opts)
     det = detect_rings(res.image_dn, DEV)
-    ev = evaluate_detection(det, Scene(DEV, spec, opts.decenter_mm, opts.tilt_deg), res)
+    ev = evaluate_detection(det, scene_for(DEV, spec, opts), res)
     return res, det, ev
 
 
@@ -108,3 +108,25 @@ def test_blank_and_bad_images(tmp_path):
         detect_rings(np.zeros((10, 10), np.uint8), DEV)
     with pytest.raises(UserError):
         detect_rings(tmp_path / "missing.png", DEV)
+
+
+def test_curved_edge_blur_bias_is_removed():
+    """The gradient maximum of a blurred circular edge sits s_b^2 / (2 r) inside it (0.045 px
+    on the innermost ring at 1.2 px blur before the correction). The detector measures the
+    blur from its own edge peaks (checked against the renderer's blur plus the pixel box,
+    sqrt(b^2 + 1/12)) and puts the edges back: the per-ring mean error against the exact
+    ray-traced truth on the five innermost rings drops below 0.006 px."""
+    spec = SURFACES["normal"]
+    for blur in (0.7, 1.2):
+        res = render(spec, DEV, SynthOptions(noise=0.0, blur_px=blur, background=False,
+                                             n_truth_meridians=256))
+        det = detect_rings(res.image_dn, DEV, n_meridians=256)
+        assert det.extra["blur_sigma_px"] == pytest.approx(np.sqrt(blur**2 + 1 / 12), rel=0.05)
+        c = np.array(res.truth["center_px"])
+        rad_t = np.array([[np.nan if v is None else v for v in row]
+                          for row in res.truth["radius_px"]])
+        err = np.where(det.found, np.hypot(det.x_px - c[0], det.y_px - c[1]) - rad_t, np.nan)
+        ring_bias = np.nanmean(err[:5], axis=1)
+        uncorrected = ring_bias - (blur**2 + 1 / 12) / (2 * np.nanmean(rad_t[:5], axis=1))
+        assert np.all(np.abs(ring_bias) < 0.006), ring_bias
+        assert uncorrected[0] < -0.015  # the effect being corrected is real

@@ -149,13 +149,55 @@ def test_decentred_sphere_reflex_centre_closed_form():
     dev = load_device("default")
     d, R = (0.5, -0.3), 7.8
     scene = Scene(dev, SurfaceSpec(R, R), decenter_mm=d)
-    c = np.array([d[0], d[1], R])
+    # aligned exam: the sphere's point on the instrument axis is moved onto the working plane
+    # (its sag there is R - sqrt(R^2 - |d|^2), so the sphere moves that much towards the camera)
+    sag_axis = R - np.sqrt(R * R - d[0] ** 2 - d[1] ** 2)
+    assert scene.vertex_shift_mm == pytest.approx(-sag_axis, abs=1e-9)
+    c = np.array([d[0], d[1], R + scene.vertex_shift_mm])
     cam = np.array([0, 0, dev.camera.z_mm])
     u = (cam - c) / np.linalg.norm(cam - c)
     p = c + R * u
     f = dev.camera.focal_x_px
     exp = (dev.camera.cx_px + f * p[0] / (p[2] - cam[2]), dev.camera.cy_px - f * p[1] / (p[2] - cam[2]))
     assert reflex_center_px(scene) == pytest.approx(exp, abs=1e-5)
+
+
+def test_vertex_alignment_and_offset():
+    """The eye is placed as an aligned exam places it: the corneal point on the instrument
+    axis lies on the working plane (+ the requested offset), whatever the surface's own
+    origin -- a decentred cone raises the axis point by the bump's height there."""
+    from vrr_clinic.topography.surface_file import parse_surface_toml
+    from vrr_clinic.topography.synth import scene_for, trace_pixels
+
+    dev = load_device("default")
+    spec = parse_surface_toml("[surface]\napex_radius_mm = 7.5\nconic = -0.5\n"
+                              "[[surface.bump]]\nheight_um = 40\ncenter_mm = [0.4, -1.0]\n"
+                              "sigma_mm = 0.9\n")
+    bump_at_axis_mm = 0.040 * np.exp(-(0.4**2 + 1.0**2) / (2 * 0.9**2))
+    cam = dev.camera
+    for off_um in (0.0, 25.0, -10.0):
+        sc = scene_for(dev, spec, SynthOptions(vertex_offset_um=off_um))
+        *_, pos = trace_pixels(sc, [cam.cx_px], [cam.cy_px])
+        assert pos[2, 0] == pytest.approx(off_um * 1e-3, abs=1e-9)
+        assert sc.vertex_shift_mm == pytest.approx(bump_at_axis_mm + off_um * 1e-3, abs=1e-9)
+
+
+def test_default_vertex_offset_follows_the_device_tolerance():
+    """Without --vertex-offset-um each synthetic exam is placed like a real one: the offset
+    is drawn from N(0, device.positioning_sd_mm) with the render seed (reproducible), 0
+    means a perfect alignment, and the truth file records what was used."""
+    from vrr_clinic.topography.synth import vertex_offset_mm
+
+    dev = load_device("default")
+    offs = np.array([vertex_offset_mm(dev, SynthOptions(seed=s)) for s in range(400)])
+    assert np.std(offs) == pytest.approx(dev.positioning_sd_mm, rel=0.12)
+    assert abs(np.mean(offs)) < 4 * dev.positioning_sd_mm / np.sqrt(400)
+    o7 = vertex_offset_mm(dev, SynthOptions(seed=7))
+    assert o7 == vertex_offset_mm(dev, SynthOptions(seed=7)) and o7 != 0.0
+    assert vertex_offset_mm(dev, SynthOptions(seed=7, vertex_offset_um=0.0)) == 0.0
+    r = render(SurfaceSpec(7.8, 7.8), dev, SynthOptions(size_px=256, seed=7))
+    assert r.truth["vertex_offset_um"] == pytest.approx(1e3 * vertex_offset_mm(
+        dev, SynthOptions(seed=7)), abs=1e-9)
 
 
 def test_nuisances_and_truth_visibility():

@@ -177,6 +177,37 @@ def test_posterior_is_centred_on_the_reconstruction_and_its_fitted_base(toric):
     assert simk(s)["k2_D"] == pytest.approx(simk(rec.surface)["k2_D"], abs=0.005)
 
 
+def test_batched_simk_counts_measured_points_only_under_a_lid():
+    """With a lid hiding the upper 3 mm ring, the draws' Sim-K follows maps.simk's
+    measured-zone rule (hidden semi-meridians are left out), draw by draw -- and differs
+    from the plain two-sided meridian average, so the rule is really exercised."""
+    from vrr_clinic.topography.maps import meridian_power, ring_unmeasured
+
+    truth = Biconic(7.5, 7.9, -0.2, -0.2, 30.0)
+    fwd = forward_edges(truth, DEV, n_meridians=96)
+    keep = fwd["point_mm"][1] < 1.2
+    fwd = {k: (v[:, keep] if k == "point_mm" else v[keep]) for k, v in fwd.items()}
+    e = noisy_edges(fwd, DEV, 0.25, seed=3)
+    rec = reconstruct(DEV, e, knots_mm=(1.2, 0.6))
+    assert ring_unmeasured(rec.surface, 1.5) is None  # every meridian has one measured side
+    M = build_linear_model(DEV, e, rec)
+    lam = M.info["log10_lambda_opt"]
+    C = M.draw_coeffs(np.zeros(3), np.full(3, lam), np.zeros((3, 2)), np.random.default_rng(5))
+    C = rec.surface.coeffs.ravel() + 30 * (C - C.mean(0))
+    stack = DrawStack(M, C)
+    sk = simk_stack(stack)
+    assert sk["reason"] is None
+    for i in range(C.shape[0]):
+        s = M.surface_from(C[i])
+        ref = simk(s)
+        assert ref["ring_coverage"] < 0.9
+        assert sk["k2_D"][i] == pytest.approx(ref["k2_D"], abs=2e-4)
+        assert sk["k1_D"][i] == pytest.approx(ref["k1_D"], abs=2e-4)
+        # the K1 meridian (120 deg) has its upper side under the lid
+        plain = meridian_power(s, np.array([ref["k1_axis_deg"]]), 1.5)[0]
+        assert abs(plain - ref["k1_D"]) > 1e-3  # the hidden side would have counted
+
+
 def test_batched_simk_matches_the_scalar_function(toric):
     truth, e, rec, M = toric
     lam = M.info["log10_lambda_opt"]
@@ -366,3 +397,87 @@ def test_sd_png_and_npz(tmp_path, toric):
         assert f["sd_um"].shape == f["z_mm"].shape
         # NaN exactly where the exported surface is NaN (the measured zone)
         assert np.array_equal(np.isnan(f["sd_um"]), np.isnan(f["z_mm"]))
+
+
+def test_displaced_eye_is_covered_through_the_exact_geometry_response():
+    """An eye 2 sigma further away than the nominal working distance (low edge noise, a
+    post-LASIK conic that the base represents exactly): the K2 interval must widen by the
+    geometry and hold the truth. The old linearised coupling claimed the data located the eye
+    (posterior SD of the working distance 0.6 um) and missed K2 by 11 SD."""
+    from vrr_clinic.topography.surface_file import parse_surface_toml
+    from vrr_clinic.topography.uncertainty_model import NuisancePrior
+
+    surf = parse_surface_toml("[surface]\napex_radius_mm = 8.6\nconic = 0.8\n").to_surface()
+    prior = NuisancePrior.for_device(DEV)
+    off = 2 * prior.working_distance_sd_mm
+    dev_true = perturbed_device(DEV, off, 0.0)
+    e = noisy_edges(forward_edges(surf, dev_true, n_meridians=MERIDIANS), dev_true, 0.02, seed=1)
+    rec = reconstruct(DEV, e, knots_mm=(1.2, 0.6))
+    u = analyze_uncertainty(DEV, e, rec, seed=0, **LIGHT)
+    k2 = simk(surf)["k2_D"]
+    lo, hi = u["simk_ci95"]["k2_D"]
+    assert lo <= k2 <= hi
+    assert u["nuisances"]["working_distance_mm"]["sd"] == pytest.approx(
+        prior.working_distance_sd_mm, rel=0.15)
+    # the estimate is off by about 2 SD of the geometry part, as a 2-sigma eye should be
+    err = (u["simk_estimate"]["k2_D"] - k2) / u["simk_sd_components"]["geometry"]["k2_D"]
+    assert 0.8 < abs(err) < 3.0
+
+
+def test_sd_components_split_off_the_exam_geometry(toric):
+    """``simk_sd_components``: with a wide working-distance prior the geometry part of the
+    K2 SD equals |dK2/d(working distance)| x the posterior SD of the working distance, the
+    slope measured independently by re-reconstructing edges solved through a moved device;
+    with the geometry known it vanishes and the fixed-geometry SD is the whole SD."""
+    from vrr_clinic.topography.uncertainty_model import NuisancePrior
+
+    truth, e, rec, _ = toric
+    # second method: the exact sensitivity of K2 to the hypothesis "the eye sat dz further
+    # away" -- the same edges re-analysed (nonlinear reconstruction) with the device moved
+    k2 = [simk(reconstruct(perturbed_device(DEV, dz, 0.0), e, knots_mm=(1.2, 0.6)).surface)
+          ["k2_D"] for dz in (-0.02, 0.02)]
+    slope = (k2[1] - k2[0]) / 0.04  # D per mm
+    assert abs(slope) > 0.5  # a real effect (about 2 D/mm for this device)
+    wide = NuisancePrior(working_distance_sd_mm=0.05, camera_scale_sd=1e-9)
+    u = analyze_uncertainty(DEV, e, rec, prior=wide, seed=0, **LIGHT)
+    comp = u["simk_sd_components"]
+    wd_sd = u["nuisances"]["working_distance_mm"]["sd"]
+    # the nuisances enter through the exact response of the re-fitted surface, and the data
+    # do not inform them: the posterior of the working distance is its prior
+    assert wd_sd == pytest.approx(0.05, rel=0.15)  # 200 draws: ~7 % sampling error
+    assert comp["geometry"]["k2_D"] == pytest.approx(abs(slope) * wd_sd, rel=0.1)
+    assert comp["geometry_fraction_k2"] > 0.8
+    tot = u["simk_sd"]["k2_D"]
+    assert (comp["geometry"]["k2_D"] ** 2 + comp["fixed_geometry"]["k2_D"] ** 2
+            + comp["resolution"]["k2_D"] ** 2) == pytest.approx(tot**2, rel=1e-6)
+    known = NuisancePrior(working_distance_sd_mm=1e-7, camera_scale_sd=1e-9)
+    k = analyze_uncertainty(DEV, e, rec, prior=known, seed=0, **LIGHT)
+    assert k["simk_sd_components"]["geometry_fraction_k2"] < 0.05
+    kc = k["simk_sd_components"]
+    assert np.hypot(kc["fixed_geometry"]["k2_D"], kc["resolution"]["k2_D"]) == pytest.approx(
+        k["simk_sd"]["k2_D"], rel=0.03)
+
+
+def test_resolution_check_flags_the_cone_and_not_the_toric():
+    """The spline-resolution error estimate (a second discretisation): on a keratoconic cone
+    whose flat-topped steep meridian makes K1 ill-conditioned (K1 error +0.03 D at 0.5 mm
+    knots against the exact forward solve), it is of the size of that error; on a smooth
+    toric it is negligible (< 0.003 D)."""
+    from vrr_clinic.topography.surface_file import parse_surface_toml
+    from vrr_clinic.topography.uncertainty_model import resolution_check
+    from vrr_clinic.topography.uncertainty_study import Displaced
+
+    cone = Displaced(parse_surface_toml(
+        "[surface]\napex_radius_mm = 7.5\nconic = -0.5\n[[surface.bump]]\nheight_um = 40\n"
+        "center_mm = [0.4, -1.0]\nsigma_mm = 0.9\n").to_surface())
+    e = noisy_edges(forward_edges(cone, DEV, n_meridians=MERIDIANS), DEV, 0.05, seed=1)
+    rec = reconstruct(DEV, e, knots_mm=(1.2, 0.5))
+    err_k1 = abs(simk(rec.surface)["k1_D"] - simk(cone)["k1_D"])
+    assert err_k1 > 0.015  # the ill-conditioned K1 this estimate is for
+    r = resolution_check(DEV, e, rec)
+    assert r["knots_mm"] == [0.4, 0.6]
+    assert 0.5 * err_k1 < r["k1_D"] < 4 * err_k1
+    truth = Biconic(7.5, 7.9, -0.2, -0.2, 30.0)
+    e = noisy_edges(forward_edges(truth, DEV, n_meridians=MERIDIANS), DEV, 0.05, seed=1)
+    r = resolution_check(DEV, e, reconstruct(DEV, e, knots_mm=(1.2, 0.5)))
+    assert max(r["k1_D"], r["k2_D"]) < 0.003

@@ -193,7 +193,7 @@ def stage_rings(b, ctx) -> dict:
     from vrr_clinic.topography.rings import detect_rings
     from vrr_clinic.topography.rings_bench import BENCH_SURFACES
     from vrr_clinic.topography.rings_eval import evaluate_detection
-    from vrr_clinic.topography.synth import Scene, SynthOptions, render
+    from vrr_clinic.topography.synth import SynthOptions, render, scene_for
 
     dev = load_device("default")
     ds = dev.scaled(b.rings_size)
@@ -213,7 +213,7 @@ def stage_rings(b, ctx) -> dict:
         for sp, o, r in imgs:
             med, _, det = timed(lambda r=r, nm=nm, dr=dr: detect_rings(
                 r.image_dn, ds, n_meridians=nm, dr_px=dr), b.repeats)
-            ev = evaluate_detection(det, Scene(ds, sp, o.decenter_mm, o.tilt_deg), r)
+            ev = evaluate_detection(det, scene_for(ds, sp, o), r)
             ts.append(med)
             p99.append(ev["p99_abs_px"])
             rms.append(ev["rms_px"])

@@ -30,6 +30,7 @@ def _synth(
     no_background: Annotated[bool, typer.Option("--no-background", help="No iris/pupil/sclera behind the rings.")] = False,
     decenter_mm: Annotated[str, typer.Option("--decenter-mm", help="Eye decentration X,Y in mm.")] = "0,0",
     tilt_deg: Annotated[str, typer.Option("--tilt-deg", help="Eye tilt about x,y in degrees.")] = "0,0",
+    vertex_offset_um: Annotated[float | None, typer.Option("--vertex-offset-um", help="Axial misplacement of the corneal vertex from the working plane (um, + = away from the camera; 0 = perfectly aligned; default: drawn from the device's positioning tolerance with --seed).")] = None,
     blur_px: Annotated[float, typer.Option("--blur-px", help="Gaussian optical blur sigma (px).")] = 0.7,
     supersample: Annotated[int, typer.Option("--supersample", help="N x N sub-samples on edge pixels.")] = 4,
     bits: Annotated[int, typer.Option("--bits", help="PNG bit depth: 8 or 16.")] = 8,
@@ -51,6 +52,8 @@ def _synth(
         raise UserError("--noise must be >= 0")
     if blur_px < 0:
         raise UserError("--blur-px must be >= 0")
+    if vertex_offset_um is not None and not abs(vertex_offset_um) <= 500:
+        raise UserError("--vertex-offset-um must be within +-500 um")
     if not 1 <= supersample <= 16:
         raise UserError("--supersample must be between 1 and 16")
     if output.suffix.lower() != ".png":
@@ -59,7 +62,7 @@ def _synth(
     opts = SynthOptions(size_px=size, supersample=supersample, blur_px=blur_px, noise=noise,
                         bits=bits, decenter_mm=parse_pair(decenter_mm, "--decenter-mm"),
                         tilt_deg=parse_pair(tilt_deg, "--tilt-deg"),
-                        background=not no_background, lid=lid, lashes=lashes, glint=glint,
+                        vertex_offset_um=vertex_offset_um, background=not no_background, lid=lid, lashes=lashes, glint=glint,
                         breakup=breakup, seed=seed)
     with console.status("rendering Placido image"):
         res = render(spec, device, opts)

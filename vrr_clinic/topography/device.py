@@ -125,6 +125,10 @@ class Device:
     ``working_distance_mm``: corneal apex to the camera's centre of projection along the
     axis (so ``camera.z_mm == -working_distance_mm``). ``reference_radius_mm`` is the
     sphere used to design/describe the device (edge coverage on that sphere).
+    ``positioning_sd_mm``: 1-sigma axial positioning error of an exam (the corneal vertex
+    relative to the working plane); ``calibration_scale_sd``: 1-sigma relative
+    magnification error left after calibration. Both are the priors of the uncertainty
+    stage, and ``vrr topo synth`` places each synthetic exam within ``positioning_sd_mm``.
     """
 
     name: str
@@ -134,6 +138,8 @@ class Device:
     working_distance_mm: float
     reference_radius_mm: float = 7.8
     source: str = ""
+    positioning_sd_mm: float = 0.003
+    calibration_scale_sd: float = 5e-5
 
     # --- convenient arrays -------------------------------------------------------------
     @property
@@ -406,7 +412,16 @@ def _parse_device(data: dict, origin: str) -> Device:
         working_distance_mm=wd,
         reference_radius_mm=_num(dev, "reference_radius_mm", "device", default=7.8),
         source=str(dev.get("source", "")),
+        positioning_sd_mm=_tolerance(dev, "positioning_sd_mm", 0.003, 1.0),
+        calibration_scale_sd=_tolerance(dev, "calibration_scale_sd", 5e-5, 0.05),
     )
+
+
+def _tolerance(dev: dict, key: str, default: float, hi: float) -> float:
+    v = _num(dev, key, "device", default=default)
+    if not 0.0 <= v <= hi:
+        raise UserError(f"device file: device.{key} = {v:g} is outside 0..{hi:g}")
+    return float(v)
 
 
 def load_device(name_or_path: str | Path | Device | None = None) -> Device:

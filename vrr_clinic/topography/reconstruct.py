@@ -353,6 +353,10 @@ def _reconstruct(device, edges, *, knots_mm, max_iter, tol_mm, lam, reject_sigma
         fit_um, fit_cover = _elevation_sd_um(surf, sysg, info_level["lambda"], sigma2)
     info = {
         "levels": history,
+        # the settings, so that the fit can be repeated (e.g. with a moved device)
+        "settings": {"knots_mm": [float(v) for v in knots_mm], "z_apex_mm": float(z_apex_mm),
+                     "penalty_order": int(penalty_order), "reject_sigma": float(reject_sigma),
+                     "base": base},
         "n_points": int(edges.n),
         "n_used": int(good.sum()),
         "n_rejected": int((~keep).sum()),

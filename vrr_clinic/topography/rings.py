@@ -131,6 +131,7 @@ class RingDetection:
             "rings_per_meridian_median": float(np.median(rpm)),
             "median_sigma_px": float(np.nanmedian(self.sigma_px)) if self.found.any() else None,
             "noise_sigma": self.noise_sigma,
+            "blur_sigma_px": self.extra.get("blur_sigma_px"),
         }
 
     def write_csv(self, path) -> None:
@@ -342,7 +343,44 @@ def _edges(P, valid, r, dr, sigma_px, noise, sat_mask):
     cand = _Candidates(np.ascontiguousarray(cr, dtype=np.float64),
                        np.sign(ov).astype(np.int64), np.abs(ov) / nd,
                        np.sqrt(sg * sg + 0.02**2), cnt)
-    return cand, nd
+    return cand, nd, _edge_blur_var(D, oj, cnt, np.abs(ov) / nd, dr, sigma_px)
+
+
+def _edge_blur_var(D, oj, cnt, snr, dr, sigma_px) -> float:
+    """Variance (px^2) of the image's own edge blur, from the width of the derivative peaks.
+
+    A blurred step filtered by a derivative of Gaussian of scale ``sigma_px`` gives a
+    Gaussian peak of variance sigma_px^2 + s_b^2 (s_b: optics, defocus and the pixel box
+    together); its log is a parabola whose second difference on samples ``dr`` apart is
+    -dr^2 / (sigma_px^2 + s_b^2). The median over the strong edges (SNR >= 20) of the image
+    gives s_b^2 (0 if no edge qualifies)."""
+    M, Pm = oj.shape
+    cols = np.arange(Pm)[None, :]
+    use = (cols < cnt[:, None]) & (snr >= 20.0) & (oj >= 1) & (oj < D.shape[1] - 1)
+    if use.sum() < 20:
+        return 0.0
+    m_idx = np.broadcast_to(np.arange(M)[:, None], oj.shape)[use]
+    j = oj[use]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        la = np.log(np.abs(D[m_idx, j - 1]))
+        lb = np.log(np.abs(D[m_idx, j]))
+        lc = np.log(np.abs(D[m_idx, j + 1]))
+        den = la - 2.0 * lb + lc
+        var = -dr * dr / den
+    var = var[np.isfinite(var) & (den < 0)]
+    if var.size < 20:
+        return 0.0
+    return float(max(np.median(var) - sigma_px * sigma_px, 0.0))
+
+
+def curvature_bias_px(radius_px, blur_var_px2: float):
+    """Inward shift (px) of the gradient maximum of a blurred circular edge of radius
+    ``radius_px``: s_b^2 / (2 r) to first order in s_b / r (the blur averages over the
+    curved edge, so the 50 % level and the steepest point move towards the centre of
+    curvature). Capped at 0.25 px for tiny circles."""
+    r = np.asarray(radius_px, float)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.minimum(blur_var_px2 / (2.0 * r), 0.25)
 
 
 def _circ_median(R: np.ndarray, half: int, min_count: int = 3,
@@ -532,7 +570,11 @@ def detect_rings(image, device: Device | str | None = None, n_meridians: int = 2
                          r_max_px, refine=center_px is None)
         if det is None or np.isfinite(d[2]).sum() > np.isfinite(det[2]).sum():
             det = d
-    cx, cy, Rk, Sk, Qk, res = det
+    cx, cy, Rk, Sk, Qk, res, blur_var = det
+    # the gradient maximum of a blurred curved edge sits s_b^2 / (2 r) inside the edge
+    # (0.02 px on the innermost ring of a 0.7 px blur): put it back, the rings being
+    # near-circles about the centre
+    Rk = Rk + curvature_bias_px(Rk, blur_var)
     found = np.isfinite(Rk)
     spacing = np.nanmedian(np.abs(np.diff(Rk, axis=0))) if found.sum() > 2 else 1.0
     with np.errstate(invalid="ignore"):
@@ -544,6 +586,7 @@ def detect_rings(image, device: Device | str | None = None, n_meridians: int = 2
         center_px=(cx, cy), angles_rad=angles, radius_px=Rk, confidence=conf, sigma_px=Sk,
         polarity=polk.copy(), image_size_px=(W, H), noise_sigma=noise,
         seconds=time.perf_counter() - t0, device_name=dev.name,
+        extra={"blur_sigma_px": math.sqrt(blur_var)},
     )
 
 
@@ -565,12 +608,12 @@ def _detect_from(gray, sat, c, angles, dr_px, sg, noise, K, polk, spacing_exp, r
         P, valid, r = _polar(gray, (cx, cy), angles, r_min, dr_px, n_r)
         satp = cv2.remap(sat.astype(np.float32), *_polar_maps((cx, cy), angles, r),
                          cv2.INTER_NEAREST) > 0.5
-        cand, nd = _edges(P, valid, r, dr_px, sg, noise, satp)
+        cand, nd, blur_var = _edges(P, valid, r, dr_px, sg, noise, satp)
         Rk, Sk, Qk, res = _number_rings(cand, K, polk, r_min + 1.0, n_meridians,
                                         spacing_exp)
         Rk = _reject_disturbed_bands(P, valid, r_min, dr_px, Rk, polk, sg, n_meridians)
         Sk = np.where(np.isfinite(Rk), Sk, np.nan)
-        cur = (cx, cy, Rk, Sk, Qk, res)
+        cur = (cx, cy, Rk, Sk, Qk, res, blur_var)
         if det is not None and np.isfinite(Rk).sum() < np.isfinite(det[2]).sum():
             break  # the move made the detection worse: keep the previous one
         det = cur

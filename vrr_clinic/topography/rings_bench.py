@@ -12,7 +12,7 @@ from .device import load_device
 from .rings import detect_rings
 from .rings_eval import evaluate_detection
 from .surface_file import Bump, SurfaceSpec
-from .synth import Scene, SynthOptions, render
+from .synth import SynthOptions, render, scene_for
 
 #: the benchmark surfaces (the issue's accuracy cases)
 BENCH_SURFACES = {
@@ -64,7 +64,7 @@ def bench_rings(size: int = 1024, repeats: int = 5, noise: float = 3.0) -> dict:
                                                     lashes=True, seed=7))):
             r = render(sp, dev, o)
             d = detect_rings(r.image_dn, dev.scaled(size))
-            ev = evaluate_detection(d, Scene(dev.scaled(size), sp, o.decenter_mm, o.tilt_deg), r)
+            ev = evaluate_detection(d, scene_for(dev.scaled(size), sp, o), r)
             acc[f"{name}/{label}"] = {k: ev[k] for k in ("rms_px", "found_visible_frac",
                                                          "wrong_number_frac", "max_abs_px")}
     return {

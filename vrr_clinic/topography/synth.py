@@ -30,7 +30,7 @@ from .device import Device, load_device, pixel_to_ray
 from .render_kernels import HIT, NOREFLECT, band_values, target_hits
 from .surface_file import SurfaceSpec
 
-__all__ = ["SynthOptions", "Scene", "SynthResult", "render", "trace_pixels",
+__all__ = ["SynthOptions", "Scene", "SynthResult", "render", "scene_for", "trace_pixels",
            "truth_radius_along", "reflex_center_px"]
 
 CORNEA_SEMI_DIAMETER_MM = 6.0
@@ -48,6 +48,12 @@ class SynthOptions:
     gain_dn: float = 220.0  # 8-bit grey level of a bright ring
     decenter_mm: tuple[float, float] = (0.0, 0.0)
     tilt_deg: tuple[float, float] = (0.0, 0.0)  # rotation of the eye about x, then y
+    # axial misplacement of the corneal vertex (its point on the instrument axis) from the
+    # working plane, um, + = further from the camera. None: drawn with ``seed`` from the
+    # device's positioning tolerance (``Device.positioning_sd_mm``), as a real exam is
+    # placed; 0: perfectly aligned (the reconstruction assumes an aligned vertex unless told
+    # --apex-offset-um)
+    vertex_offset_um: float | None = None
     background: bool = True  # iris / pupil / sclera behind the reflection
     lid: bool = False
     lashes: bool = False
@@ -60,27 +66,54 @@ class SynthOptions:
 
 @dataclass
 class Scene:
-    """A surface seen by a device, ready to trace."""
+    """A surface seen by a device, ready to trace.
+
+    The eye is placed as an aligned exam places it: the corneal point on the instrument axis
+    (the vertex the reconstruction pins to the working plane) lies on the working plane
+    (z = 0), plus ``vertex_offset_mm`` (+ = further from the camera). A surface whose own
+    origin is not on its surface at the axis (a decentred cone, a Zernike piston, a decentred
+    or tilted eye) is shifted axially by that much; ``vertex_shift_mm`` reports the shift."""
 
     device: Device
     spec: SurfaceSpec
     decenter_mm: tuple[float, float] = (0.0, 0.0)
     tilt_deg: tuple[float, float] = (0.0, 0.0)
+    vertex_offset_mm: float = 0.0
     _system: object = field(default=None, repr=False)
+    _shift: float = field(default=0.0, repr=False)
+
+    def _build(self, z_first_mm: float):
+        from ..optics.system import Interface, SequentialSystem
+
+        itf = Interface(self.spec.to_surface(), thickness_mm=0.0, interaction="reflect",
+                        semi_diameter_mm=CORNEA_SEMI_DIAMETER_MM,
+                        decenter_mm=tuple(float(v) for v in self.decenter_mm),
+                        tilt_deg=tuple(float(v) for v in self.tilt_deg), name="cornea")
+        return SequentialSystem((itf,), z_first_mm=z_first_mm, name="placido-mirror")
 
     @property
     def system(self):
-        """The cornea as a one-surface reflecting system (built once, with the scene's decentre
-        and tilt)."""
+        """The cornea as a one-surface reflecting system (built once, with the scene's decentre,
+        tilt and vertex alignment)."""
         if self._system is None:
-            from ..optics.system import Interface, SequentialSystem
+            from ..optics.rays import RayBundle
 
-            itf = Interface(self.spec.to_surface(), thickness_mm=0.0, interaction="reflect",
-                            semi_diameter_mm=CORNEA_SEMI_DIAMETER_MM,
-                            decenter_mm=tuple(float(v) for v in self.decenter_mm),
-                            tilt_deg=tuple(float(v) for v in self.tilt_deg), name="cornea")
-            self._system = SequentialSystem((itf,), z_first_mm=0.0, name="placido-mirror")
+            sys0 = self._build(0.0)
+            # the instrument axis: the camera ray through the principal point
+            cam = self.device.camera
+            o, d = pixel_to_ray(self.device, [cam.cx_px], [cam.cy_px])
+            b = sys0.trace(RayBundle(o, d, 555.0), in_place=True)
+            z_axis = float(b.pos[2, 0]) if b.status[0] == 0 else 0.0
+            self._shift = float(self.vertex_offset_mm) - z_axis
+            self._system = sys0 if self._shift == 0.0 else self._build(self._shift)
         return self._system
+
+    @property
+    def vertex_shift_mm(self) -> float:
+        """Axial shift applied to the surface so that its axis point sits at
+        ``vertex_offset_mm`` (mm, + = away from the camera)."""
+        _ = self.system
+        return self._shift
 
 
 @dataclass
@@ -94,6 +127,25 @@ class SynthResult:
     occlusion: np.ndarray  # float32 (H, W) 0 = clear, 1 = fully covered (lid/lashes/glint)
     seconds: float
     n_rays: int
+
+
+def vertex_offset_mm(device: Device, opts: SynthOptions) -> float:
+    """The exam's axial vertex offset (mm): ``opts.vertex_offset_um``, or when None a draw
+    from N(0, ``device.positioning_sd_mm``) seeded by ``opts.seed`` (its own stream: the
+    other nuisances do not move when it is set)."""
+    if opts.vertex_offset_um is not None:
+        return float(opts.vertex_offset_um) * 1e-3
+    sd = float(getattr(device, "positioning_sd_mm", 0.0))
+    if sd == 0.0:
+        return 0.0
+    g = np.random.default_rng(np.random.SeedSequence([int(opts.seed), 5150]))
+    return float(g.normal(0.0, sd))
+
+
+def scene_for(device: Device, spec: SurfaceSpec, opts: SynthOptions) -> Scene:
+    """The scene a render with ``opts`` images (decentre, tilt, vertex offset)."""
+    return Scene(device, spec, opts.decenter_mm, opts.tilt_deg,
+                 vertex_offset_mm=vertex_offset_mm(device, opts))
 
 
 def trace_pixels(scene: Scene, x_px, y_px):
@@ -299,7 +351,7 @@ def render(spec: SurfaceSpec, device: Device | str | None = None,
     if opts.size_px is not None and opts.size_px != dev.camera.width_px:
         dev = dev.scaled(opts.size_px)
     H, W = dev.camera.height_px, dev.camera.width_px
-    scene = Scene(dev, spec, opts.decenter_mm, opts.tilt_deg)
+    scene = scene_for(dev, spec, opts)
     rng = np.random.default_rng(opts.seed)
 
     # 1) one ray per pixel centre
@@ -417,6 +469,8 @@ def _truth(scene: Scene, opts: SynthOptions, occl: np.ndarray, cls: np.ndarray) 
         "camera": {"focal_x_px": cam.focal_x_px, "focal_y_px": cam.focal_y_px,
                    "cx_px": cam.cx_px, "cy_px": cam.cy_px, "z_mm": cam.z_mm},
         "surface": _spec_dict(scene.spec),
+        "vertex_offset_um": 1e3 * scene.vertex_offset_mm,
+        "vertex_shift_mm": scene.vertex_shift_mm,
         "options": {k: v for k, v in asdict(opts).items()},
         "center_px": [c[0], c[1]],
         "meridians_deg": np.degrees(ang).tolist(),

@@ -26,7 +26,14 @@ import time
 
 import numpy as np
 
-from .uncertainty_model import GEOMETRIC_NUISANCES, LinearModel, NuisancePrior, build_linear_model
+from .uncertainty_model import (
+    GEOMETRIC_NUISANCES,
+    LinearModel,
+    NuisancePrior,
+    build_linear_model,
+    exact_theta_response,
+    resolution_check,
+)
 
 #: quality knob: emcee walkers and steps, posterior draws propagated, conic-fit draws
 QUALITY = {
@@ -67,7 +74,8 @@ class NuisancePosterior:
             ll = self.model.log_marginal(log_s[ok], l10[ok], theta[ok])
             lp = (-0.5 * (log_s[ok] / self.prior.noise_scale_log_sd) ** 2
                   - 0.5 * np.sum((theta[ok] / self.theta_sd) ** 2, axis=1))
-            out[ok] = ll + lp
+            v = ll + lp
+            out[ok] = np.where(np.isfinite(v), v, -np.inf)  # never a NaN log-probability
         return out
 
     def map_estimate(self) -> tuple[np.ndarray, np.ndarray]:
@@ -130,6 +138,11 @@ def _integrated_time(x: np.ndarray) -> float:
 
 def run_mcmc(post: NuisancePosterior, *, walkers: int, steps: int, seed: int,
              time_budget_s: float | None = None) -> dict:
+    """Run emcee's ensemble sampler on ``post`` from a Laplace start at the MAP.
+
+    ``walkers`` x ``steps`` (vectorised over walkers), seeded; ``time_budget_s`` stops early
+    between chunks. Returns the chain (steps, walkers, ndim), acceptance fraction, steps done,
+    the MAP, its Laplace covariance and the sampling seconds."""
     import emcee
 
     rng = np.random.default_rng(seed)
@@ -143,6 +156,18 @@ def run_mcmc(post: NuisancePosterior, *, walkers: int, steps: int, seed: int,
             break
         p0[bad] = rng.multivariate_normal(x_map, 0.25 * cov, size=int(bad.sum()))
         lp = post(p0)
+    bad = ~np.isfinite(lp)
+    if np.any(bad):
+        # a walker started outside the support never moves (emcee rejects every proposal
+        # from a -inf state) and would keep 1/walkers of the draws at an impossible point:
+        # restart it next to a valid walker (the MAP itself when none is valid)
+        good = np.flatnonzero(~bad)
+        src = p0[rng.choice(good, size=int(bad.sum()))] if good.size else \
+            np.repeat(x_map[None, :], int(bad.sum()), axis=0)
+        p0[bad] = src + 1e-4 * np.sqrt(np.diag(cov))[None, :] * rng.standard_normal(src.shape)
+        lp = post(p0)
+        if not np.all(np.isfinite(lp)):
+            p0[~np.isfinite(lp)] = x_map
     sampler = emcee.EnsembleSampler(walkers, ndim, post, vectorize=True)
     sampler.random_state = np.random.RandomState(seed).get_state()
     t0 = time.perf_counter()
@@ -243,9 +268,11 @@ def analyze_uncertainty(device, edges, recon, *, quality: str = "standard", seed
             q[key] = int(val)
     if q["walkers"] < 10 or q["steps"] < 200 or q["draws"] < 50:
         raise UserError("uncertainty needs at least 10 walkers, 200 steps and 50 draws")
-    prior = prior or NuisancePrior()
+    prior = prior or NuisancePrior.for_device(device)
     t0 = time.perf_counter()
     model = build_linear_model(device, edges, recon)
+    model.theta_response = exact_theta_response(device, edges, recon, model)
+    res_sd = resolution_check(device, edges, recon)
     t_model = time.perf_counter() - t0
     post = NuisancePosterior(model, prior)
     mc = run_mcmc(post, walkers=q["walkers"], steps=q["steps"], seed=seed,
@@ -269,6 +296,7 @@ def analyze_uncertainty(device, edges, recon, *, quality: str = "standard", seed
     t_prop = time.perf_counter()
     stack = DrawStack(model, C)
     sk = simk_stack(stack)
+    sk_fixed = simk_stack(DrawStack(model, _fixed_geometry_coeffs(model, flat, C)))
     ind = indices_stack(stack, sk["cyl_D"])
     nc = min(q["conic_draws"], C.shape[0])
     pick = np.linspace(0, C.shape[0] - 1, nc).astype(int)
@@ -284,6 +312,18 @@ def analyze_uncertainty(device, edges, recon, *, quality: str = "standard", seed
     p_med = np.median(flat, axis=0)
     c_hat = model.conditional_mean([p_med[1]], [p_med[2:]])[0]
     point = simk(model.surface_from(c_hat))
+    # the re-fits' differences carry edge noise too (fits at two resolutions respond
+    # differently to the same noise): only the excess over the posterior's own
+    # fixed-geometry variance is resolution error
+    # fixed-geometry variance is resolution error. It is applied to K1 alone: K2 (and the
+    # cylinder) are maxima, whose noise bias grows with the finer fit's variance and would be
+    # read as resolution error on every near-sphere, while a maximum's value is insensitive
+    # to the misplaced axis that makes K1 ill-conditioned
+    res_raw = dict(res_sd)
+    fix = float(np.var(sk_fixed["k1_D"], ddof=1))
+    res_sd["k1_D"] = float(np.sqrt(max(res_raw["k1_D"] ** 2 - fix, 0.0)))
+    res_sd["k2_D"] = res_sd["cyl_D"] = 0.0
+    res_sd["raw"] = {k: res_raw[k] for k in ("k1_D", "k2_D", "cyl_D")}
     axis_c, axis_sd, axis_med = _axis_stats(sk["k2_axis_deg"], point["k2_axis_deg"])
     cyl_med = float(np.median(sk["cyl_D"]))
     suppressed = bool(cyl_med < 0.5)
@@ -310,18 +350,21 @@ def analyze_uncertainty(device, edges, recon, *, quality: str = "standard", seed
     cls = ind["classification"]
     s_noise = np.exp(flat[:, 0])
     out = {
-        "simk_ci95": {"k1_D": _ci_basic(sk["k1_D"], point["k1_D"]),
-                      "k2_D": _ci_basic(sk["k2_D"], point["k2_D"], union=False),
+        "simk_ci95": {"k1_D": _widen(_ci_basic(sk["k1_D"], point["k1_D"]), res_sd["k1_D"]),
+                      "k2_D": _widen(_ci_basic(sk["k2_D"], point["k2_D"], union=False),
+                                     res_sd["k2_D"]),
                       "k2_axis_deg": [0.0, 180.0] if suppressed else axis_c,
-                      "cyl_D": _ci_basic(sk["cyl_D"], point["cyl_D"], floor=0.0)},
+                      "cyl_D": _widen(_ci_basic(sk["cyl_D"], point["cyl_D"], floor=0.0),
+                                      res_sd["cyl_D"], floor=0.0)},
         "simk_ci95_percentile": {"k1_D": _ci(sk["k1_D"]), "k2_D": _ci(sk["k2_D"]),
                                  "cyl_D": _ci(sk["cyl_D"])},
         "simk_estimate": {k: float(point[k]) for k in ("k1_D", "k1_axis_deg", "k2_D",
                                                        "k2_axis_deg", "cyl_D")},
-        "simk_sd": {"k1_D": float(np.std(sk["k1_D"], ddof=1)),
-                    "k2_D": float(np.std(sk["k2_D"], ddof=1)),
+        "simk_sd": {"k1_D": float(np.hypot(np.std(sk["k1_D"], ddof=1), res_sd["k1_D"])),
+                    "k2_D": float(np.hypot(np.std(sk["k2_D"], ddof=1), res_sd["k2_D"])),
                     "k2_axis_deg": None if suppressed else axis_sd,
-                    "cyl_D": float(np.std(sk["cyl_D"], ddof=1))},
+                    "cyl_D": float(np.hypot(np.std(sk["cyl_D"], ddof=1), res_sd["cyl_D"]))},
+        "simk_sd_components": _sd_components(sk, sk_fixed, res_sd),
         "simk_median": {"k1_D": float(np.median(sk["k1_D"])),
                         "k2_D": float(np.median(sk["k2_D"])),
                         "k2_axis_deg": axis_med, "cyl_D": cyl_med},
@@ -372,6 +415,60 @@ def analyze_uncertainty(device, edges, recon, *, quality: str = "standard", seed
         out["_draws"] = {"params": flat, "coeffs": C, "simk": sk, "indices": ind,
                          "model": model}
     return out
+
+
+def _fixed_geometry_coeffs(model, flat: np.ndarray, C: np.ndarray) -> np.ndarray:
+    """The coefficient draws with the exam geometry held at its posterior median: each draw
+    ``c | s, lambda, theta`` moved to ``c | s, lambda, theta_med`` (exact in the linear model:
+    the conditional mean is linear in theta, the conditional noise does not depend on it)."""
+    th = flat[:, 2:]
+    dth = th - np.median(th, axis=0)[None, :]
+    if model.theta_response is not None:
+        return C - dth @ model.theta_response.T
+    d = model.d(10.0 ** flat[:, 1])
+    return C + ((dth @ model.L.T) / d) @ model.V.T
+
+
+def _sd_components(sk: dict, sk_fixed: dict, res_sd: dict) -> dict:
+    """Split of ``simk_sd``: ``fixed_geometry`` -- the posterior SD with the exam geometry
+    (working distance, camera scale) held at its posterior median, i.e. from edge noise and
+    smoothing alone: what repeated images of the eye at one fixed position would show;
+    ``geometry`` -- the rest of the posterior variance (law of total variance), from the
+    working-distance and camera-scale priors; ``resolution`` -- the numerical error estimate
+    of the spline resolution (:func:`uncertainty_model.resolution_check`: the change of the
+    re-fits at 0.8x and 1.2x the finest knot spacing, less the fixed-geometry variance that
+    edge noise alone puts into that change, for K1 only -- 0 for K2 and the cylinder;
+    ``raw_change`` has the changes of all three), added in quadrature; ``geometry_fraction_k2``: the geometry's share of the K2 variance."""
+    out = {"geometry": {}, "fixed_geometry": {}, "resolution": {}}
+    frac = 0.0
+    for key in ("k1_D", "k2_D", "cyl_D"):
+        tot = float(np.var(sk[key], ddof=1))
+        fix = float(np.var(sk_fixed[key], ddof=1))
+        out["fixed_geometry"][key] = float(np.sqrt(fix))
+        out["geometry"][key] = float(np.sqrt(max(tot - fix, 0.0)))
+        out["resolution"][key] = float(res_sd[key])
+        if key == "k2_D":
+            allv = tot + res_sd[key] ** 2
+            frac = max(tot - fix, 0.0) / allv if allv > 0 else 0.0
+    out["resolution"]["knots_mm"] = list(res_sd.get("knots_mm", []))
+    out["resolution"]["raw_change"] = {k: float(res_sd.get("raw", {}).get(k, np.nan))
+                                       for k in ("k1_D", "k2_D", "cyl_D")}
+    out["geometry_fraction_k2"] = float(frac)
+    return out
+
+
+def _widen(ci: list[float], sd: float, floor: float | None = None) -> list[float]:
+    """The 95 % interval widened by an independent Gaussian error of SD ``sd`` (half-widths
+    added in quadrature about the interval's centre)."""
+    lo, hi = ci
+    if not (sd > 0 and np.isfinite(lo) and np.isfinite(hi)):
+        return ci
+    c, h = 0.5 * (lo + hi), 0.5 * (hi - lo)
+    h = float(np.hypot(h, 1.959964 * sd))
+    out = [c - h, c + h]
+    if floor is not None:
+        out = [max(out[0], floor), max(out[1], floor)]
+    return [float(out[0]), float(out[1])]
 
 
 def _stat(v: np.ndarray) -> dict:

@@ -62,7 +62,14 @@ class NuisancePrior:
     noise_scale_log_sd: float = 0.5
     log10_lambda_halfwidth: float = 3.0
 
+    @classmethod
+    def for_device(cls, device) -> NuisancePrior:
+        """The priors a device file states (``positioning_sd_mm``, ``calibration_scale_sd``)."""
+        return cls(working_distance_sd_mm=float(getattr(device, "positioning_sd_mm", 0.003)),
+                   camera_scale_sd=float(getattr(device, "calibration_scale_sd", 5e-5)))
+
     def sd(self) -> np.ndarray:
+        """Prior SDs of the geometric nuisances (working distance mm, camera scale)."""
         return np.array([self.working_distance_sd_mm, self.camera_scale_sd])
 
 
@@ -129,6 +136,10 @@ class LinearModel:
     b0: np.ndarray | None = None   # data vector (A c - b0 + J theta = residual)
     w: np.ndarray | None = None    # weights 1 / slope_sd^2
     prior_mean: np.ndarray | None = None  # (m,) prior mean of c (the reconstruction's base)
+    # (m, k) exact response of the surface to theta (re-fits with a moved device, see
+    # exact_theta_response); when set, theta enters the coefficients through it alone and the
+    # likelihood does not depend on theta (the data carry no information on it)
+    theta_response: np.ndarray | None = None
 
     def data_rss(self, c, theta) -> float:
         """Weighted residual sum of squares of the linear model (noise scale 1)."""
@@ -147,6 +158,8 @@ class LinearModel:
         log_s = np.atleast_1d(np.asarray(log_s, float))
         lam = 10.0 ** np.atleast_1d(np.asarray(log10_lam, float))
         theta = np.atleast_2d(np.asarray(theta, float))
+        if self.theta_response is not None:
+            theta = np.zeros_like(theta)
         d = self.d(lam)
         q = self.q0[None, :] - theta @ self.L.T
         btb = (self.btb0 - 2 * theta @ self.jwb + np.einsum("bi,ij,bj->b", theta, self.jwj, theta))
@@ -158,8 +171,13 @@ class LinearModel:
                 - 0.5 * np.sum(np.log(d), axis=1))
 
     def conditional_mean(self, log10_lam, theta) -> np.ndarray:
+        """Posterior mean of the coefficients c | lambda, theta (B, m), batched over rows."""
         lam = 10.0 ** np.atleast_1d(np.asarray(log10_lam, float))
         theta = np.atleast_2d(np.asarray(theta, float))
+        if self.theta_response is not None:
+            q = np.broadcast_to(self.q0[None, :], (max(lam.size, theta.shape[0]), self.m))
+            return ((q / self.d(lam)) @ self.V.T + self._c_prior()
+                    + theta @ self.theta_response.T)
         q = self.q0[None, :] - theta @ self.L.T
         return (q / self.d(lam)) @ self.V.T + self._c_prior()
 
@@ -172,17 +190,24 @@ class LinearModel:
         lam = 10.0 ** np.atleast_1d(np.asarray(log10_lam, float))
         theta = np.atleast_2d(np.asarray(theta, float))
         d = self.d(lam)
-        q = self.q0[None, :] - theta @ self.L.T
         z = rng.standard_normal(d.shape)
+        if self.theta_response is not None:
+            q = self.q0[None, :]
+            return ((q / d + np.exp(log_s)[:, None] * z / np.sqrt(d)) @ self.V.T
+                    + self._c_prior() + theta @ self.theta_response.T)
+        q = self.q0[None, :] - theta @ self.L.T
         return (q / d + np.exp(log_s)[:, None] * z / np.sqrt(d)) @ self.V.T + self._c_prior()
 
     def surface_from(self, coeffs: np.ndarray) -> SplineHeight:
+        """The reconstruction's spline surface with its coefficients replaced by ``coeffs``."""
         s = self.surface
         return SplineHeight(s.radius_mm, s.Q, s.x0_mm, s.y0_mm, s.h_mm,
                             np.asarray(coeffs, float).reshape(s.coeffs.shape),
                             s.domain_radius_mm, s.meta)
 
     def height_design(self, x, y, dx: int = 0, dy: int = 0) -> sp.csr_matrix:
+        """Sparse design (n, m) of the spline height (or its ``dx``/``dy`` derivative, per mm)
+        at the points (x_mm, y_mm)."""
         s = self.surface
         ny, nx = s.coeffs.shape
         return tensor_design(x, y, s.x0_mm, s.y0_mm, s.h_mm, nx, ny, dx, dy)
@@ -375,3 +400,88 @@ def lambda_optimum(model: LinearModel) -> float:
     LS, LF = np.meshgrid(ls, fine)
     v = model.log_marginal(LS.ravel(), LF.ravel(), np.zeros((LS.size, model.L.shape[1])))
     return float(LF.ravel()[int(np.argmax(v))])
+
+
+def exact_theta_response(device, edges, recon, model: LinearModel,
+                         steps=(0.02, 2e-4)) -> np.ndarray:
+    """The surface's exact response to the geometric nuisances, in the model's coefficients.
+
+    The same edges are re-analysed by the nonlinear reconstruction (its own settings, base
+    and GCV) with the device moved by +-``steps`` (working distance mm, camera scale): the
+    answer to "had the eye been there, which cornea would these data show". The height
+    change per unit of each nuisance, on a 0.1 mm grid over the measured zone, is projected
+    onto the model's spline basis (least squares, a light ridge outside the data).
+
+    This replaces the linearised coupling of the nuisances: with the surface re-solved,
+    the data are flat along them (the re-fitted misfit changes by ~0.01 for an eye moved by
+    2 sigma), whereas a model whose prior is centred on the base fitted at the nominal
+    geometry mistakes closeness to that base for information on them. Returns (m, k)."""
+    import scipy.linalg as sla
+
+    from .reconstruct import inside_zone, reconstruct
+
+    st = recon.info.get("settings", {})
+    kw = {"knots_mm": tuple(st.get("knots_mm", (1.2, 0.5))),
+          "z_apex_mm": st.get("z_apex_mm", 0.0), "penalty_order": st.get("penalty_order", 2),
+          "reject_sigma": st.get("reject_sigma", 5.0)}
+    fitted = recon.info.get("base", {}).get("fitted")
+    kw["base"] = fitted if fitted in ("toric", "biconic", "conic") else st.get("base", "auto")
+    s0 = recon.surface
+    R = s0.domain_radius_mm
+    g = np.arange(-R, R + 1e-9, 0.1)
+    X, Y = np.meshgrid(g, g)
+    X, Y = X.ravel(), Y.ravel()
+    m_in = inside_zone(s0, X, Y)
+    X, Y = X[m_in], Y[m_in]
+    B = model.height_design(X, Y).tocsr()
+    BtB = (B.T @ B).toarray()
+    BtB[np.diag_indices_from(BtB)] += 1e-6 * float(np.mean(np.diag(BtB)))  # ridge: no data
+    cho = sla.cho_factor(BtB)
+    cols = []
+    for k, h in enumerate(steps):
+        dz = []
+        for sign in (1.0, -1.0):
+            th = [0.0, 0.0]
+            th[k] = sign * h
+            r = reconstruct(perturbed_device(device, *th), edges, **kw)
+            dz.append(np.asarray(r.surface.sag(X, Y), float))
+        target = (dz[0] - dz[1]) / (2 * h)
+        cols.append(sla.cho_solve(cho, np.asarray(B.T @ target).ravel()))
+    return np.stack(cols, axis=1)
+
+
+def resolution_check(device, edges, recon, factors=(0.8, 1.2)) -> dict:
+    """Numerical error estimate of Sim-K from the spline resolution (a second discretisation).
+
+    The posterior lives in the reconstruction's spline space and cannot see what that space
+    cannot represent: on a keratoconic cone the steepest meridian's maximum is flat, a
+    0.003 D representation error of the meridional power moves the steep axis by degrees, and
+    K1 (90 deg away, on the slope of the power curve) by 0.02-0.05 D. The same edges are
+    re-fitted with the finest knot spacing scaled by ``factors`` (its own settings and base);
+    the largest change of K1, K2 and the cylinder is returned as their resolution SD (D),
+    with the spacings used. Smooth corneas give ~0.001 D, cones up to ~0.1 D on K1."""
+    from .maps import simk
+    from .reconstruct import reconstruct
+
+    st = recon.info.get("settings", {})
+    knots = tuple(st.get("knots_mm", (1.2, 0.5)))
+    fitted = recon.info.get("base", {}).get("fitted")
+    kw = {"z_apex_mm": st.get("z_apex_mm", 0.0), "penalty_order": st.get("penalty_order", 2),
+          "reject_sigma": st.get("reject_sigma", 5.0),
+          "base": fitted if fitted in ("toric", "biconic", "conic") else st.get("base", "auto")}
+    s0 = simk(recon.surface)
+    keys = ("k1_D", "k2_D", "cyl_D")
+    out = {k: 0.0 for k in keys}
+    used = []
+    for f in factors:
+        kn = knots[:-1] + (round(knots[-1] * f, 4),)
+        try:
+            s1 = simk(reconstruct(device, edges, knots_mm=kn, **kw).surface)
+        except Exception:  # a re-fit that cannot be made gives no estimate  # noqa: BLE001
+            continue
+        used.append(kn[-1])
+        for k in keys:
+            if np.isfinite(s1[k]) and np.isfinite(s0[k]):
+                out[k] = max(out[k], abs(float(s1[k]) - float(s0[k])))
+    out["knots_mm"] = used
+    return out

@@ -1,9 +1,10 @@
 """Push posterior coefficient draws through Sim-K, the keratoconus indices and the elevation.
 
-Sim-K uses the maps stage's own definition (:func:`vrr_clinic.topography.maps.meridian_power`)
-applied to a *stack* of surfaces: an object whose ``gradient`` returns one row per draw, so
-one call evaluates all draws (NumPy broadcasting through the maps code). Only the search for
-the steepest meridian is repeated here in vectorised form; ``tests/topography/
+Sim-K uses the maps stage's own definition
+(:func:`vrr_clinic.topography.maps.measured_meridian_power`, measured points only) applied
+to a *stack* of surfaces: an object whose ``gradient`` returns one row per draw, so one call
+evaluates all draws (NumPy broadcasting through the maps code). Only the search for the
+steepest meridian is repeated here in vectorised form; ``tests/topography/
 test_uncertainty.py`` checks it against :func:`maps.simk` draw by draw. The indices,
 classification and conic fit call the indices stage's scalar functions draw by draw.
 """
@@ -12,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .maps import meridian_power
+from .maps import measured_meridian_power, ring_unmeasured
 from .reconstruct_bspline import conic_dsag_dr2, conic_sag
 
 
@@ -27,6 +28,9 @@ class DrawStack:
         self.M = self.C.shape[0]
         s = model.surface
         self.radius_mm, self.Q = s.radius_mm, s.Q
+        # the reconstruction's measured zone (maps.simk counts measured points only)
+        self.meta = s.meta
+        self.domain_radius_mm = s.domain_radius_mm
 
     def _apply(self, x, y, dx, dy):
         x = np.asarray(x, float)
@@ -38,10 +42,12 @@ class DrawStack:
         return (B @ self.C.T).T.reshape((self.M,) + shape), xb.reshape(shape), yb.reshape(shape)
 
     def sag(self, x_mm, y_mm):
+        """Sag (mm) of every draw at the points: shape (M,) + shape of x."""
         s, xb, yb = self._apply(x_mm, y_mm, 0, 0)
         return conic_sag(xb * xb + yb * yb, self.radius_mm, self.Q) + s
 
     def gradient(self, x_mm, y_mm):
+        """Sag gradient (dz/dx, dz/dy) of every draw: two arrays (M,) + shape of x."""
         sx, xb, yb = self._apply(x_mm, y_mm, 1, 0)
         sy, _, _ = self._apply(x_mm, y_mm, 0, 1)
         d = conic_dsag_dr2(xb * xb + yb * yb, self.radius_mm, self.Q)
@@ -52,10 +58,19 @@ def simk_stack(stack: DrawStack, zone_mm: float = 3.0, step_deg: float = 1.0,
                fine: int = 41) -> dict:
     """Sim-K of every draw (same definition as :func:`maps.simk`): K2 = steepest meridian
     on the ring (power averaged over both semi-meridians), located on a 1 deg grid, refined on
-    a local grid of ``fine`` points over +-1 step plus a parabola; K1 90 deg away."""
+    a local grid of ``fine`` points over +-1 step plus a parabola; K1 90 deg away.
+
+    As in :func:`maps.simk`, only measured points count: a meridian with one semi-meridian
+    outside the reconstruction's measured zone uses the other alone, and when some meridian
+    has neither, every value is NaN (``reason`` says why; otherwise None)."""
     r = zone_mm / 2.0
+    why = ring_unmeasured(stack, r)
+    if why is not None:
+        nan = np.full(stack.M, np.nan)
+        return {"k1_D": nan, "k1_axis_deg": nan, "k2_D": nan, "k2_axis_deg": nan,
+                "cyl_D": nan, "reason": f"{zone_mm:g} mm Sim-K {why}"}
     phis = np.arange(0.0, 180.0, step_deg)
-    m = meridian_power(stack, phis, r)  # (M, 180)
+    m = measured_meridian_power(stack, phis, r)  # (M, 180)
     m = np.where(np.isfinite(m), m, -np.inf)
     k = np.argmax(m, axis=1)
     off = np.linspace(-step_deg, step_deg, fine)
@@ -74,7 +89,8 @@ def simk_stack(stack: DrawStack, zone_mm: float = 3.0, step_deg: float = 1.0,
     k2 = _diag_power(stack, ax2, r)
     ax1 = np.mod(ax2 + 90.0, 180.0)
     k1 = _diag_power(stack, ax1, r)
-    return {"k1_D": k1, "k1_axis_deg": ax1, "k2_D": k2, "k2_axis_deg": ax2, "cyl_D": k2 - k1}
+    return {"k1_D": k1, "k1_axis_deg": ax1, "k2_D": k2, "k2_axis_deg": ax2, "cyl_D": k2 - k1,
+            "reason": None}
 
 
 class DiagStack(DrawStack):
@@ -89,8 +105,8 @@ class DiagStack(DrawStack):
 
 
 def _diag_power(stack: DrawStack, phi_deg: np.ndarray, r: float) -> np.ndarray:
-    """meridian_power of draw i at angle phi_deg[i] (one angle per draw)."""
-    return meridian_power(DiagStack(stack.model, stack.C), phi_deg, r)
+    """measured_meridian_power of draw i at angle phi_deg[i] (one angle per draw)."""
+    return measured_meridian_power(DiagStack(stack.model, stack.C), phi_deg, r)
 
 
 def indices_stack(stack: DrawStack, cyl_D: np.ndarray) -> dict:

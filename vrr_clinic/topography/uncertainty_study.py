@@ -29,6 +29,7 @@ class Displaced:
         self.z0 = float(np.asarray(base.sag(np.array([-dx]), np.array([-dy]))).ravel()[0])
 
     def sag_gradient(self, x_mm, y_mm):
+        """Sag (mm) and gradient of the displaced surface at the points."""
         x = np.asarray(x_mm, float)
         y = np.asarray(y_mm, float)
         z, gx, gy = self.base.sag_gradient(x - self.dx, y - self.dy)
@@ -38,15 +39,19 @@ class Displaced:
         return z - self.z0 + self.tx * x + self.ty * y, gx + self.tx, gy + self.ty
 
     def sag(self, x_mm, y_mm):
+        """Sag (mm) of the displaced surface."""
         return self.sag_gradient(x_mm, y_mm)[0]
 
     def gradient(self, x_mm, y_mm):
+        """Gradient (dz/dx, dz/dy) of the displaced surface."""
         _, gx, gy = self.sag_gradient(x_mm, y_mm)
         return gx, gy
 
 
 @dataclass
 class SyntheticEye:
+    """One synthetic exam: cornea kind and TOML, the true (displaced) surface, the drawn
+    working-distance offset (mm) and camera-scale error, edge noise (px), decentre and tilt."""
     kind: str
     spec_toml: str
     truth: object
@@ -58,6 +63,7 @@ class SyntheticEye:
 
 
 def random_cornea_toml(kind: str, rng: np.random.Generator) -> str:
+    """Surface TOML of a random cornea of ``kind`` (one of :data:`KINDS`)."""
     u = rng.uniform
     if kind == "normal":
         return f"[surface]\napex_radius_mm = {u(7.3, 8.3):.4f}\nconic = {u(-0.45, 0.05):.3f}\n"
@@ -86,6 +92,9 @@ def random_cornea_toml(kind: str, rng: np.random.Generator) -> str:
 def synthetic_eye(i: int, seed: int = 0, prior=None, sigma_px: tuple[float, float] = (0.15, 0.35),
                   decenter_sd_mm: float = 0.15, tilt_sd_deg: float = 0.5,
                   kind: str | None = None) -> SyntheticEye:
+    """Synthetic eye ``i`` of the set ``seed`` (kinds in turn unless ``kind``): cornea,
+    decentre (SD ``decenter_sd_mm``), tilt (SD ``tilt_sd_deg``), geometric nuisances drawn
+    from ``prior`` and an edge noise uniform in ``sigma_px``."""
     from .surface_file import parse_surface_toml
     from .uncertainty_model import NuisancePrior
 
