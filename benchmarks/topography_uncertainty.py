@@ -70,15 +70,23 @@ def part_coverage(dev, n_eyes, meridians, quality, seed=0, knots_mm=(1.2, 0.5)):
                "coverage_k2_reflected": float(np.mean([r["k2_in_reflected"] for r in rows])),
                "ess_min": float(min(r["ess"] for r in rows)),
                "ess_median": float(np.median([r["ess"] for r in rows])),
-               "by_kind": {}}
+               "by_kind": _by_kind(rows)}
+    return summary, rows
+
+
+def _by_kind(rows: list[dict]) -> dict:
+    """Coverage of K1, K2 and the elevation per cornea kind (and the errors when present)."""
+    out = {}
     for kind in sorted({r["kind"] for r in rows}):
         rr = [r for r in rows if r["kind"] == kind]
-        summary["by_kind"][kind] = {
-            "n": len(rr), "k1": float(np.mean([r["k1_in"] for r in rr])),
-            "k2": float(np.mean([r["k2_in"] for r in rr])),
-            "elevation": float(np.mean(np.concatenate([r["elev_in"] for r in rr]))),
-            "k2_sd_median": float(np.median([r["k2_sd"] for r in rr]))}
-    return summary, rows
+        out[kind] = {"n": len(rr), "k1": float(np.mean([r["k1_in"] for r in rr])),
+                     "k2": float(np.mean([r["k2_in"] for r in rr])),
+                     "elevation": float(np.mean(np.concatenate([r["elev_in"] for r in rr]))),
+                     "k2_sd_median": float(np.median([r["k2_sd"] for r in rr]))}
+        for key in ("k1_err", "k2_err"):
+            if all(key in r for r in rr):
+                out[kind][f"{key}_rms"] = float(np.sqrt(np.mean([r[key] ** 2 for r in rr])))
+    return out
 
 
 def part_spread(dev, meridians, quality, repeats=8, eyes=(1, 2, 0), modes=("noise",),
@@ -381,11 +389,14 @@ def part_image_coverage(quality, n_eyes=50, seed=0, n_elev=40, aligned=False):
     uncertainty; do the 95 % intervals of K1, K2 and the elevation hold the truth?"""
     from vrr_clinic.topography.analysis_commands import analyze_image_full
     from vrr_clinic.topography.maps import simk
-    from vrr_clinic.topography.reconstruct import inside_zone
     from vrr_clinic.topography.surface_file import parse_surface_toml
     from vrr_clinic.topography.synth import SynthOptions, render
     from vrr_clinic.topography.uncertainty import analyze_uncertainty
-    from vrr_clinic.topography.uncertainty_study import Displaced, synthetic_eye
+    from vrr_clinic.topography.uncertainty_study import (
+        Displaced,
+        elevation_check,
+        synthetic_eye,
+    )
 
     rows = []
     for i in range(n_eyes):
@@ -405,18 +416,8 @@ def part_image_coverage(quality, n_eyes=50, seed=0, n_elev=40, aligned=False):
                                 keep_draws=True)
         ci = u["simk_ci95"]
         rec = a["rec"]
-        # elevation at random measured points within 8 mm (as in uncertainty_study.study_eye)
         rng = np.random.default_rng(np.random.SeedSequence([seed, i, 77]))
-        pts = []
-        while len(pts) < n_elev:
-            x, y = rng.uniform(-4, 4, 2)
-            if np.hypot(x, y) <= 4 and inside_zone(rec.surface, np.array([x]), np.array([y]))[0]:
-                pts.append((x, y))
-        px, py = np.array(pts).T
-        model = u["_draws"]["model"]
-        H = (model.height_design(px, py) @ u["_draws"]["coeffs"].T).T
-        zt = truth.sag(px, py) - rec.surface.sag(px, py) + rec.surface.residual(px, py)
-        lo, hi = np.quantile(H, [0.025, 0.975], axis=0)
+        elev = elevation_check(truth, rec, u, rng, n_elev)
         row = {"kind": eye.kind, "noise_dn": noise_dn, "blur_px": blur,
                "truth_k1_D": st["k1_D"], "truth_k2_D": st["k2_D"],
                "k1_ci": ci["k1_D"], "k2_ci": ci["k2_D"],
@@ -425,7 +426,7 @@ def part_image_coverage(quality, n_eyes=50, seed=0, n_elev=40, aligned=False):
                "k2_sd": u["simk_sd"]["k2_D"],
                "k2_err": u["simk_estimate"]["k2_D"] - st["k2_D"],
                "k1_err": u["simk_estimate"]["k1_D"] - st["k1_D"],
-               "elev_in": ((zt >= lo) & (zt <= hi)).tolist(),
+               "elev_in": elev["elev_in"],
                "ess": u["mcmc"]["ess"], "seconds": time.perf_counter() - t0}
         rows.append(row)
         print(f"[{i}] {eye.kind:<12} k1 {row['k1_in']!s:5} k2 {row['k2_in']!s:5} "
@@ -437,16 +438,7 @@ def part_image_coverage(quality, n_eyes=50, seed=0, n_elev=40, aligned=False):
                "coverage_k2": float(np.mean([r["k2_in"] for r in rows])),
                "coverage_elevation": float(np.mean(el)), "n_elevation": int(el.size),
                "seconds_median": float(np.median([r["seconds"] for r in rows])),
-               "ess_min": float(min(r["ess"] for r in rows)), "by_kind": {}}
-    for kind in sorted({r["kind"] for r in rows}):
-        rr = [r for r in rows if r["kind"] == kind]
-        summary["by_kind"][kind] = {
-            "n": len(rr), "k1": float(np.mean([r["k1_in"] for r in rr])),
-            "k2": float(np.mean([r["k2_in"] for r in rr])),
-            "elevation": float(np.mean(np.concatenate([r["elev_in"] for r in rr]))),
-            "k1_err_rms": float(np.sqrt(np.mean([r["k1_err"] ** 2 for r in rr]))),
-            "k2_err_rms": float(np.sqrt(np.mean([r["k2_err"] ** 2 for r in rr]))),
-            "k2_sd_median": float(np.median([r["k2_sd"] for r in rr]))}
+               "ess_min": float(min(r["ess"] for r in rows)), "by_kind": _by_kind(rows)}
     print(json.dumps(summary, indent=1), flush=True)
     return summary, rows
 

@@ -135,7 +135,7 @@ def study_eye(eye: SyntheticEye, device, *, quality: str = "fast", seed: int = 0
     truth (K1, K2, axis, elevation at ``n_elev`` random points within 8 mm in the measured
     zone)."""
     from .maps import simk
-    from .reconstruct import inside_zone, reconstruct
+    from .reconstruct import reconstruct
     from .uncertainty import analyze_uncertainty
 
     edges, _ = eye_edges(eye, device, n_meridians, noise_seed, sigma_px, keep)
@@ -165,6 +165,20 @@ def study_eye(eye: SyntheticEye, device, *, quality: str = "fast", seed: int = 0
         out["axis_in"] = bool((lo <= a <= hi) if lo <= hi else (a >= lo or a <= hi))
     # elevation (sag from the apex) at random points in the measured zone within 8 mm
     rng = np.random.default_rng(np.random.SeedSequence([seed, 77]))
+    out.update(elevation_check(eye.truth, rec, u, rng, n_elev))
+    out["result"] = {k: v for k, v in u.items()
+                     if k not in ("sd_um", "sd_um_all", "sd_grid_mm", "_draws")}
+    return out
+
+
+def elevation_check(truth, rec, u: dict, rng: np.random.Generator, n_elev: int = 40) -> dict:
+    """Does the 95 % interval of the height hold the truth at ``n_elev`` random points of the
+    measured zone within 8 mm? ``truth`` in the device frame (axis point at z = 0), ``rec``
+    the reconstruction, ``u`` an :func:`analyze_uncertainty` result with ``keep_draws``.
+    Returns ``elev_in`` (bools), ``elev_sd_um`` and ``elev_err_um`` (posterior median - truth)
+    per point."""
+    from .reconstruct import inside_zone
+
     pts = []
     while len(pts) < n_elev:
         x, y = rng.uniform(-4, 4, 2)
@@ -173,11 +187,8 @@ def study_eye(eye: SyntheticEye, device, *, quality: str = "fast", seed: int = 0
     px, py = np.array(pts).T
     model = u["_draws"]["model"]
     H = (model.height_design(px, py) @ u["_draws"]["coeffs"].T).T  # (M, n_elev) residual part
-    zt = eye.truth.sag(px, py) - rec.surface.sag(px, py) + rec.surface.residual(px, py)
+    zt = truth.sag(px, py) - rec.surface.sag(px, py) + rec.surface.residual(px, py)
     lo, hi = np.quantile(H, [0.025, 0.975], axis=0)
-    out["elev_in"] = ((zt >= lo) & (zt <= hi)).tolist()
-    out["elev_sd_um"] = (np.std(H, axis=0, ddof=1) * 1000).tolist()
-    out["elev_err_um"] = ((np.median(H, axis=0) - zt) * 1000).tolist()
-    out["result"] = {k: v for k, v in u.items()
-                     if k not in ("sd_um", "sd_um_all", "sd_grid_mm", "_draws")}
-    return out
+    return {"elev_in": ((zt >= lo) & (zt <= hi)).tolist(),
+            "elev_sd_um": (np.std(H, axis=0, ddof=1) * 1000).tolist(),
+            "elev_err_um": ((np.median(H, axis=0) - zt) * 1000).tolist()}
