@@ -170,3 +170,27 @@ def test_calibration_on_spheres_recovers_a_perturbed_device(tmp_path):
     again = _load(str(p))
     np.testing.assert_allclose(again.edge_radius_mm, cal.edge_radius_mm, atol=1e-9)
     assert again.camera.focal_x_px == pytest.approx(cal.camera.focal_x_px)
+
+
+def test_a_diverging_fit_is_one_clear_error(monkeypatch):
+    """When the spline iteration leaves (almost) no camera ray reflecting onto its ring (a
+    real SmartKC keratoconus photo does this with the bundled smartkc device), the user gets
+    one UserError line instead of a NaN traceback from the Cholesky factorisation."""
+    import vrr_clinic.topography.reconstruct as R
+
+    e = noisy_edges(forward_edges(Biconic(7.8, 7.8, 0, 0, 0), DEV, n_meridians=48), DEV, 0.1,
+                    seed=1)
+    real = R.intersect_rays
+    calls = {"n": 0}
+
+    def failing(surface, o, d, **kw):
+        P, ok = real(surface, o, d, **kw)
+        calls["n"] += 1
+        if isinstance(surface, SplineHeight):  # the spline levels: every ray lost
+            ok = np.zeros_like(ok)
+        return P, ok
+
+    monkeypatch.setattr(R, "intersect_rays", failing)
+    with pytest.raises(UserError, match="diverged at the 1.2 mm level"):
+        reconstruct(DEV, e)
+    assert calls["n"] > 1

@@ -194,10 +194,16 @@ def reconstruct(device, edges: EdgeData, *, knots_mm: tuple[float, ...] = (1.2, 
     if base not in ("auto", "biconic", "toric", "conic"):
         raise ValueError("base must be 'auto', 'biconic', 'toric' or 'conic'")
     with single_blas_thread():
-        return _reconstruct(device, edges, knots_mm=knots_mm, max_iter=max_iter, tol_mm=tol_mm,
-                            lam=lam, reject_sigma=reject_sigma, r_start_mm=r_start_mm,
-                            zone_sectors=zone_sectors, debug=debug, z_apex_mm=z_apex_mm,
-                            penalty_order=penalty_order, base=base)
+        try:
+            return _reconstruct(device, edges, knots_mm=knots_mm, max_iter=max_iter,
+                                tol_mm=tol_mm, lam=lam, reject_sigma=reject_sigma,
+                                r_start_mm=r_start_mm, zone_sectors=zone_sectors, debug=debug,
+                                z_apex_mm=z_apex_mm, penalty_order=penalty_order, base=base)
+        except np.linalg.LinAlgError as exc:
+            from vrr_clinic.errors import UserError
+
+            raise UserError(f"the reconstruction failed numerically ({exc}); the ring edges "
+                            "do not fit a cornea seen by this device") from None
 
 
 def _reconstruct(device, edges, *, knots_mm, max_iter, tol_mm, lam, reject_sigma, r_start_mm,
@@ -289,6 +295,13 @@ def _reconstruct(device, edges, *, knots_mm, max_iter, tol_mm, lam, reject_sigma
             sx, sy, _, ux, uy = measured_slopes(P, d, unit_normal(gx, gy), ring_r, ring_z)
             fin = ok & np.isfinite(sx) & np.isfinite(sy) & np.isfinite(ux)
             good = fin & keep
+            if good.sum() < 20:
+                from vrr_clinic.errors import UserError
+
+                raise UserError(
+                    f"the reconstruction diverged at the {h:g} mm level: only "
+                    f"{int(good.sum())} camera rays still reflect off the fitted cornea onto "
+                    "their rings (is this the right device for the image?)")
             xg, yg = P[0][good], P[1][good]
             uxg, uyg = ux[good], uy[good]
             dr2 = conic_dsag_dr2(xg * xg + yg * yg, R, Q)

@@ -96,7 +96,12 @@ class NuisancePosterior:
                                   "maxfev": 8000, "adaptive": True})
             if best is None or r.fun < best.fun:
                 best = r
-        r = minimize(f, best.x, method="BFGS", options={"gtol": 1e-6})
+        import warnings
+
+        with warnings.catch_warnings(), np.errstate(all="ignore"):
+            # a line search may overflow into the -inf region; the result is checked below
+            warnings.simplefilter("ignore", RuntimeWarning)
+            r = minimize(f, best.x, method="BFGS", options={"gtol": 1e-6})
         u_map = r.x if r.fun <= best.fun else best.x
         # Hessian in the scaled coordinates
         n = u_map.size
@@ -272,6 +277,8 @@ def analyze_uncertainty(device, edges, recon, *, quality: str = "standard", seed
     t0 = time.perf_counter()
     model = build_linear_model(device, edges, recon)
     model.theta_response = exact_theta_response(device, edges, recon, model)
+    coupling = "exact response" if model.theta_response is not None else \
+        "linearised (a re-fit with a moved device failed)"
     res_sd = resolution_check(device, edges, recon)
     t_model = time.perf_counter() - t0
     post = NuisancePosterior(model, prior)
@@ -405,6 +412,7 @@ def analyze_uncertainty(device, edges, recon, *, quality: str = "standard", seed
             "draws": int(C.shape[0]), "conic_draws": int(nc), "quality": quality,
             "seed": int(seed), "model_seconds": t_model, "sampling_seconds": mc["seconds"],
             "propagation_seconds": t_prop, "n_points_used": model.info["n_used"],
+            "geometry_coupling": coupling,
             "n_coeffs": model.m,
         },
         "sd_um": sd_um,
@@ -438,7 +446,8 @@ def _sd_components(sk: dict, sk_fixed: dict, res_sd: dict) -> dict:
     of the spline resolution (:func:`uncertainty_model.resolution_check`: the change of the
     re-fits at 0.8x and 1.2x the finest knot spacing, less the fixed-geometry variance that
     edge noise alone puts into that change, for K1 only -- 0 for K2 and the cylinder;
-    ``raw_change`` has the changes of all three), added in quadrature; ``geometry_fraction_k2``: the geometry's share of the K2 variance."""
+    ``raw_change`` has the changes of all three), added in quadrature;
+    ``geometry_fraction_k2``: the geometry's share of the K2 variance."""
     out = {"geometry": {}, "fixed_geometry": {}, "resolution": {}}
     frac = 0.0
     for key in ("k1_D", "k2_D", "cyl_D"):

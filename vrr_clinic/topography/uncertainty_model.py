@@ -415,10 +415,12 @@ def exact_theta_response(device, edges, recon, model: LinearModel,
     This replaces the linearised coupling of the nuisances: with the surface re-solved,
     the data are flat along them (the re-fitted misfit changes by ~0.01 for an eye moved by
     2 sigma), whereas a model whose prior is centred on the base fitted at the nominal
-    geometry mistakes closeness to that base for information on them. Returns (m, k)."""
+    geometry mistakes closeness to that base for information on them. Returns (m, k), or None
+    when a re-fit with the moved device cannot be made (the caller then keeps the linearised
+    coupling and says so)."""
     import scipy.linalg as sla
 
-    from .reconstruct import inside_zone, reconstruct
+    from .reconstruct import inside_zone
 
     st = recon.info.get("settings", {})
     kw = {"knots_mm": tuple(st.get("knots_mm", (1.2, 0.5))),
@@ -443,7 +445,9 @@ def exact_theta_response(device, edges, recon, model: LinearModel,
         for sign in (1.0, -1.0):
             th = [0.0, 0.0]
             th[k] = sign * h
-            r = reconstruct(perturbed_device(device, *th), edges, **kw)
+            r = _quiet_refit(perturbed_device(device, *th), edges, kw)
+            if r is None:
+                return None
             dz.append(np.asarray(r.surface.sag(X, Y), float))
         target = (dz[0] - dz[1]) / (2 * h)
         cols.append(sla.cho_solve(cho, np.asarray(B.T @ target).ravel()))
@@ -461,7 +465,6 @@ def resolution_check(device, edges, recon, factors=(0.8, 1.2)) -> dict:
     the largest change of K1, K2 and the cylinder is returned as their resolution SD (D),
     with the spacings used. Smooth corneas give ~0.001 D, cones up to ~0.1 D on K1."""
     from .maps import simk
-    from .reconstruct import reconstruct
 
     st = recon.info.get("settings", {})
     knots = tuple(st.get("knots_mm", (1.2, 0.5)))
@@ -475,13 +478,30 @@ def resolution_check(device, edges, recon, factors=(0.8, 1.2)) -> dict:
     used = []
     for f in factors:
         kn = knots[:-1] + (round(knots[-1] * f, 4),)
-        try:
-            s1 = simk(reconstruct(device, edges, knots_mm=kn, **kw).surface)
-        except Exception:  # a re-fit that cannot be made gives no estimate  # noqa: BLE001
+        r = _quiet_refit(device, edges, dict(kw, knots_mm=kn))
+        if r is None:  # a re-fit that cannot be made gives no estimate
             continue
+        s1 = simk(r.surface)
         used.append(kn[-1])
         for k in keys:
             if np.isfinite(s1[k]) and np.isfinite(s0[k]):
                 out[k] = max(out[k], abs(float(s1[k]) - float(s0[k])))
     out["knots_mm"] = used
     return out
+
+
+def _quiet_refit(device, edges, kw: dict):
+    """An auxiliary re-fit (moved device, other knots): the reconstruction, or None when it
+    cannot be made; its numerical warnings are not the user's business."""
+    import warnings
+
+    from vrr_clinic.errors import UserError
+
+    from .reconstruct import reconstruct
+
+    with warnings.catch_warnings(), np.errstate(all="ignore"):
+        warnings.simplefilter("ignore", RuntimeWarning)
+        try:
+            return reconstruct(device, edges, **kw)
+        except (UserError, ValueError, np.linalg.LinAlgError):
+            return None
