@@ -30,7 +30,11 @@ def _synth(
     no_background: Annotated[bool, typer.Option("--no-background", help="No iris/pupil/sclera behind the rings.")] = False,
     decenter_mm: Annotated[str, typer.Option("--decenter-mm", help="Eye decentration X,Y in mm.")] = "0,0",
     tilt_deg: Annotated[str, typer.Option("--tilt-deg", help="Eye tilt about x,y in degrees.")] = "0,0",
-    vertex_offset_um: Annotated[float | None, typer.Option("--vertex-offset-um", help="Axial misplacement of the corneal vertex from the working plane (um, + = away from the camera; 0 = perfectly aligned; default: drawn from the device's positioning tolerance with --seed).")] = None,
+    vertex_offset_um: Annotated[float | None, typer.Option(
+        "--vertex-offset-um",
+        help="Axial misplacement of the corneal vertex from the working plane (um, + = away "
+             "from the camera; 0 = perfectly aligned; default: drawn from the device's "
+             "positioning tolerance with --seed).")] = None,
     blur_px: Annotated[float, typer.Option("--blur-px", help="Gaussian optical blur sigma (px).")] = 0.7,
     supersample: Annotated[int, typer.Option("--supersample", help="N x N sub-samples on edge pixels.")] = 4,
     bits: Annotated[int, typer.Option("--bits", help="PNG bit depth: 8 or 16.")] = 8,
@@ -62,7 +66,8 @@ def _synth(
     opts = SynthOptions(size_px=size, supersample=supersample, blur_px=blur_px, noise=noise,
                         bits=bits, decenter_mm=parse_pair(decenter_mm, "--decenter-mm"),
                         tilt_deg=parse_pair(tilt_deg, "--tilt-deg"),
-                        vertex_offset_um=vertex_offset_um, background=not no_background, lid=lid, lashes=lashes, glint=glint,
+                        vertex_offset_um=vertex_offset_um, background=not no_background,
+                        lid=lid, lashes=lashes, glint=glint,
                         breakup=breakup, seed=seed)
     with console.status("rendering Placido image"):
         res = render(spec, device, opts)

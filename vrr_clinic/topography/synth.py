@@ -135,7 +135,7 @@ def vertex_offset_mm(device: Device, opts: SynthOptions) -> float:
     other nuisances do not move when it is set)."""
     if opts.vertex_offset_um is not None:
         return float(opts.vertex_offset_um) * 1e-3
-    sd = float(getattr(device, "positioning_sd_mm", 0.0))
+    sd = float(device.positioning_sd_mm)
     if sd == 0.0:
         return 0.0
     g = np.random.default_rng(np.random.SeedSequence([int(opts.seed), 5150]))

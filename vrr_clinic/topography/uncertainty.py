@@ -279,7 +279,7 @@ def analyze_uncertainty(device, edges, recon, *, quality: str = "standard", seed
     model.theta_response = exact_theta_response(device, edges, recon, model)
     coupling = "exact response" if model.theta_response is not None else \
         "linearised (a re-fit with a moved device failed)"
-    res_sd = resolution_check(device, edges, recon)
+    res_check = resolution_check(device, edges, recon)
     t_model = time.perf_counter() - t0
     post = NuisancePosterior(model, prior)
     mc = run_mcmc(post, walkers=q["walkers"], steps=q["steps"], seed=seed,
@@ -321,16 +321,12 @@ def analyze_uncertainty(device, edges, recon, *, quality: str = "standard", seed
     point = simk(model.surface_from(c_hat))
     # the re-fits' differences carry edge noise too (fits at two resolutions respond
     # differently to the same noise): only the excess over the posterior's own
-    # fixed-geometry variance is resolution error
     # fixed-geometry variance is resolution error. It is applied to K1 alone: K2 (and the
     # cylinder) are maxima, whose noise bias grows with the finer fit's variance and would be
     # read as resolution error on every near-sphere, while a maximum's value is insensitive
     # to the misplaced axis that makes K1 ill-conditioned
-    res_raw = dict(res_sd)
-    fix = float(np.var(sk_fixed["k1_D"], ddof=1))
-    res_sd["k1_D"] = float(np.sqrt(max(res_raw["k1_D"] ** 2 - fix, 0.0)))
-    res_sd["k2_D"] = res_sd["cyl_D"] = 0.0
-    res_sd["raw"] = {k: res_raw[k] for k in ("k1_D", "k2_D", "cyl_D")}
+    res_k1 = float(np.sqrt(max(res_check["k1_D"] ** 2 - np.var(sk_fixed["k1_D"], ddof=1),
+                               0.0)))
     axis_c, axis_sd, axis_med = _axis_stats(sk["k2_axis_deg"], point["k2_axis_deg"])
     cyl_med = float(np.median(sk["cyl_D"]))
     suppressed = bool(cyl_med < 0.5)
@@ -357,21 +353,19 @@ def analyze_uncertainty(device, edges, recon, *, quality: str = "standard", seed
     cls = ind["classification"]
     s_noise = np.exp(flat[:, 0])
     out = {
-        "simk_ci95": {"k1_D": _widen(_ci_basic(sk["k1_D"], point["k1_D"]), res_sd["k1_D"]),
-                      "k2_D": _widen(_ci_basic(sk["k2_D"], point["k2_D"], union=False),
-                                     res_sd["k2_D"]),
+        "simk_ci95": {"k1_D": _widen(_ci_basic(sk["k1_D"], point["k1_D"]), res_k1),
+                      "k2_D": _ci_basic(sk["k2_D"], point["k2_D"], union=False),
                       "k2_axis_deg": [0.0, 180.0] if suppressed else axis_c,
-                      "cyl_D": _widen(_ci_basic(sk["cyl_D"], point["cyl_D"], floor=0.0),
-                                      res_sd["cyl_D"], floor=0.0)},
+                      "cyl_D": _ci_basic(sk["cyl_D"], point["cyl_D"], floor=0.0)},
         "simk_ci95_percentile": {"k1_D": _ci(sk["k1_D"]), "k2_D": _ci(sk["k2_D"]),
                                  "cyl_D": _ci(sk["cyl_D"])},
         "simk_estimate": {k: float(point[k]) for k in ("k1_D", "k1_axis_deg", "k2_D",
                                                        "k2_axis_deg", "cyl_D")},
-        "simk_sd": {"k1_D": float(np.hypot(np.std(sk["k1_D"], ddof=1), res_sd["k1_D"])),
-                    "k2_D": float(np.hypot(np.std(sk["k2_D"], ddof=1), res_sd["k2_D"])),
+        "simk_sd": {"k1_D": float(np.hypot(np.std(sk["k1_D"], ddof=1), res_k1)),
+                    "k2_D": float(np.std(sk["k2_D"], ddof=1)),
                     "k2_axis_deg": None if suppressed else axis_sd,
-                    "cyl_D": float(np.hypot(np.std(sk["cyl_D"], ddof=1), res_sd["cyl_D"]))},
-        "simk_sd_components": _sd_components(sk, sk_fixed, res_sd),
+                    "cyl_D": float(np.std(sk["cyl_D"], ddof=1))},
+        "simk_sd_components": _sd_components(sk, sk_fixed, res_k1, res_check),
         "simk_median": {"k1_D": float(np.median(sk["k1_D"])),
                         "k2_D": float(np.median(sk["k2_D"])),
                         "k2_axis_deg": axis_med, "cyl_D": cyl_med},
@@ -437,7 +431,7 @@ def _fixed_geometry_coeffs(model, flat: np.ndarray, C: np.ndarray) -> np.ndarray
     return C + ((dth @ model.L.T) / d) @ model.V.T
 
 
-def _sd_components(sk: dict, sk_fixed: dict, res_sd: dict) -> dict:
+def _sd_components(sk: dict, sk_fixed: dict, res_k1: float, res_check: dict) -> dict:
     """Split of ``simk_sd``: ``fixed_geometry`` -- the posterior SD with the exam geometry
     (working distance, camera scale) held at its posterior median, i.e. from edge noise and
     smoothing alone: what repeated images of the eye at one fixed position would show;
@@ -445,39 +439,32 @@ def _sd_components(sk: dict, sk_fixed: dict, res_sd: dict) -> dict:
     working-distance and camera-scale priors; ``resolution`` -- the numerical error estimate
     of the spline resolution (:func:`uncertainty_model.resolution_check`: the change of the
     re-fits at 0.8x and 1.2x the finest knot spacing, less the fixed-geometry variance that
-    edge noise alone puts into that change, for K1 only -- 0 for K2 and the cylinder;
-    ``raw_change`` has the changes of all three), added in quadrature;
+    edge noise alone puts into that change), added in quadrature, for K1 only -- 0 for K2 and
+    the cylinder; ``raw_change`` has the changes of all three;
     ``geometry_fraction_k2``: the geometry's share of the K2 variance."""
-    out = {"geometry": {}, "fixed_geometry": {}, "resolution": {}}
-    frac = 0.0
-    for key in ("k1_D", "k2_D", "cyl_D"):
+    keys = ("k1_D", "k2_D", "cyl_D")
+    out = {"geometry": {}, "fixed_geometry": {},
+           "resolution": {"k1_D": res_k1, "k2_D": 0.0, "cyl_D": 0.0,
+                          "knots_mm": list(res_check["knots_mm"]),
+                          "raw_change": {k: float(res_check[k]) for k in keys}}}
+    for key in keys:
         tot = float(np.var(sk[key], ddof=1))
         fix = float(np.var(sk_fixed[key], ddof=1))
         out["fixed_geometry"][key] = float(np.sqrt(fix))
         out["geometry"][key] = float(np.sqrt(max(tot - fix, 0.0)))
-        out["resolution"][key] = float(res_sd[key])
-        if key == "k2_D":
-            allv = tot + res_sd[key] ** 2
-            frac = max(tot - fix, 0.0) / allv if allv > 0 else 0.0
-    out["resolution"]["knots_mm"] = list(res_sd.get("knots_mm", []))
-    out["resolution"]["raw_change"] = {k: float(res_sd.get("raw", {}).get(k, np.nan))
-                                       for k in ("k1_D", "k2_D", "cyl_D")}
-    out["geometry_fraction_k2"] = float(frac)
+    tot2 = float(np.var(sk["k2_D"], ddof=1))
+    out["geometry_fraction_k2"] = float(out["geometry"]["k2_D"] ** 2 / tot2) if tot2 > 0 else 0.0
     return out
 
 
-def _widen(ci: list[float], sd: float, floor: float | None = None) -> list[float]:
+def _widen(ci: list[float], sd: float) -> list[float]:
     """The 95 % interval widened by an independent Gaussian error of SD ``sd`` (half-widths
     added in quadrature about the interval's centre)."""
     lo, hi = ci
     if not (sd > 0 and np.isfinite(lo) and np.isfinite(hi)):
         return ci
-    c, h = 0.5 * (lo + hi), 0.5 * (hi - lo)
-    h = float(np.hypot(h, 1.959964 * sd))
-    out = [c - h, c + h]
-    if floor is not None:
-        out = [max(out[0], floor), max(out[1], floor)]
-    return [float(out[0]), float(out[1])]
+    c, h = 0.5 * (lo + hi), float(np.hypot(0.5 * (hi - lo), 1.959964 * sd))
+    return [float(c - h), float(c + h)]
 
 
 def _stat(v: np.ndarray) -> dict:

@@ -65,8 +65,8 @@ class NuisancePrior:
     @classmethod
     def for_device(cls, device) -> NuisancePrior:
         """The priors a device file states (``positioning_sd_mm``, ``calibration_scale_sd``)."""
-        return cls(working_distance_sd_mm=float(getattr(device, "positioning_sd_mm", 0.003)),
-                   camera_scale_sd=float(getattr(device, "calibration_scale_sd", 5e-5)))
+        return cls(working_distance_sd_mm=float(device.positioning_sd_mm),
+                   camera_scale_sd=float(device.calibration_scale_sd))
 
     def sd(self) -> np.ndarray:
         """Prior SDs of the geometric nuisances (working distance mm, camera scale)."""
@@ -422,12 +422,7 @@ def exact_theta_response(device, edges, recon, model: LinearModel,
 
     from .reconstruct import inside_zone
 
-    st = recon.info.get("settings", {})
-    kw = {"knots_mm": tuple(st.get("knots_mm", (1.2, 0.5))),
-          "z_apex_mm": st.get("z_apex_mm", 0.0), "penalty_order": st.get("penalty_order", 2),
-          "reject_sigma": st.get("reject_sigma", 5.0)}
-    fitted = recon.info.get("base", {}).get("fitted")
-    kw["base"] = fitted if fitted in ("toric", "biconic", "conic") else st.get("base", "auto")
+    kw = _refit_kwargs(recon)
     s0 = recon.surface
     R = s0.domain_radius_mm
     g = np.arange(-R, R + 1e-9, 0.1)
@@ -462,16 +457,13 @@ def resolution_check(device, edges, recon, factors=(0.8, 1.2)) -> dict:
     0.003 D representation error of the meridional power moves the steep axis by degrees, and
     K1 (90 deg away, on the slope of the power curve) by 0.02-0.05 D. The same edges are
     re-fitted with the finest knot spacing scaled by ``factors`` (its own settings and base);
-    the largest change of K1, K2 and the cylinder is returned as their resolution SD (D),
-    with the spacings used. Smooth corneas give ~0.001 D, cones up to ~0.1 D on K1."""
+    the largest change of K1, K2 and the cylinder is returned (D), with the spacings used
+    (:func:`~vrr_clinic.topography.uncertainty.analyze_uncertainty` applies it to K1).
+    Smooth corneas give ~0.001 D, cones up to ~0.1 D on K1."""
     from .maps import simk
 
-    st = recon.info.get("settings", {})
-    knots = tuple(st.get("knots_mm", (1.2, 0.5)))
-    fitted = recon.info.get("base", {}).get("fitted")
-    kw = {"z_apex_mm": st.get("z_apex_mm", 0.0), "penalty_order": st.get("penalty_order", 2),
-          "reject_sigma": st.get("reject_sigma", 5.0),
-          "base": fitted if fitted in ("toric", "biconic", "conic") else st.get("base", "auto")}
+    kw = _refit_kwargs(recon)
+    knots = kw["knots_mm"]
     s0 = simk(recon.surface)
     keys = ("k1_D", "k2_D", "cyl_D")
     out = {k: 0.0 for k in keys}
@@ -488,6 +480,17 @@ def resolution_check(device, edges, recon, factors=(0.8, 1.2)) -> dict:
                 out[k] = max(out[k], abs(float(s1[k]) - float(s0[k])))
     out["knots_mm"] = used
     return out
+
+
+def _refit_kwargs(recon) -> dict:
+    """The reconstruction's own settings (``info["settings"]``) with the base it fitted, so
+    that a re-fit differs only in what the caller changes."""
+    st = recon.info.get("settings", {})
+    fitted = recon.info.get("base", {}).get("fitted")
+    return {"knots_mm": tuple(st.get("knots_mm", (1.2, 0.5))),
+            "z_apex_mm": st.get("z_apex_mm", 0.0), "penalty_order": st.get("penalty_order", 2),
+            "reject_sigma": st.get("reject_sigma", 5.0),
+            "base": fitted if fitted in ("toric", "biconic", "conic") else st.get("base", "auto")}
 
 
 def _quiet_refit(device, edges, kw: dict):
