@@ -2,8 +2,8 @@
 
 Runs under the isolated benchmark environment, NOT the product environment:
 
-    ~/.local/share/vrr-clinic/optiland-venv/bin/python benchmarks/peer_optiland.py --model escudero-sanz \
-        --rays 1000000 --pupil 4 --out /tmp/optiland_eye.npz
+    ~/.local/share/vrr-clinic/optiland-venv/bin/python benchmarks/peer_optiland.py \
+        --model escudero-sanz --rays 1000000 --pupil 4 --out /tmp/optiland_eye.npz
 
 optiland is an independent implementation used only to validate vrr-clinic's own tracer
 (`benchmarks/optics_validate_optiland.py`) and as the speed peer

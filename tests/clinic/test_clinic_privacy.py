@@ -74,7 +74,8 @@ def test_deidentified_outputs_hold_no_names_dates_or_ids(tmp_path, cache_dir):
         for word in NAMES + (() if raw else DATES + IDS):  # date, never a folder name
             # a name as a word ("Mary", "Mary_Major"; not the "mary" of "summary")
             hit = re.search(rf"(?<![a-z]){re.escape(word.lower())}(?![a-z])", text.lower())
-            assert hit is None, f"{word!r} in the {what}: ...{text[max(0, hit.start() - 40):hit.end() + 40]!r}"
+            around = "" if hit is None else text[max(0, hit.start() - 40):hit.end() + 40]
+            assert hit is None, f"{word!r} in the {what}: ...{around!r}"
     # the failures are there, as codes and field names
     assert "bad_type" in outputs["csv"] and "patient.age_years" in outputs["csv"]
     assert "bad_id" in outputs["csv"] and "patient.id" in outputs["csv"]

@@ -1,7 +1,7 @@
 """The stage's layout: no two modules import each other (not even inside functions), the
 benchmark code lives outside the stage and no topography module reaches it (``vrr bench``
-registers the stage's benchmarks from the bench package), the topography tests never import benchmark code, and modules get no
-one-letter aliases."""
+registers the stage's benchmarks from the bench package), the topography tests never import
+benchmark code, and modules get no one-letter aliases."""
 
 from __future__ import annotations
 
