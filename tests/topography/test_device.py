@@ -129,15 +129,15 @@ def test_positioning_and_calibration_tolerances(tmp_path):
     from vrr_clinic.topography.uncertainty.model import NuisancePrior
 
     d = load_device("default")
-    assert (d.positioning_sd_mm, d.calibration_scale_sd) == (0.003, 5e-5)
+    assert (d.positioning_sd_mm, d.calibration_scale_sd) == (0.01, 5e-5)
     pr = NuisancePrior.for_device(d)
-    assert (pr.working_distance_sd_mm, pr.camera_scale_sd) == (0.003, 5e-5)
+    assert (pr.working_distance_sd_mm, pr.camera_scale_sd) == (0.01, 5e-5)
     text = (Path(str(files("vrr_clinic.topography") / "data" / "devices" / "default.toml"))
             .read_text())
     p = tmp_path / "handheld.toml"
-    p.write_text(text.replace("positioning_sd_mm = 0.003", "positioning_sd_mm = 0.1"))
+    p.write_text(text.replace("positioning_sd_mm = 0.01 ", "positioning_sd_mm = 0.1 "))
     assert load_device(p).positioning_sd_mm == 0.1
     assert NuisancePrior.for_device(load_device(p)).working_distance_sd_mm == 0.1
-    p.write_text(text.replace("positioning_sd_mm = 0.003", "positioning_sd_mm = -0.01"))
+    p.write_text(text.replace("positioning_sd_mm = 0.01 ", "positioning_sd_mm = -0.01 "))
     with pytest.raises(UserError, match="positioning_sd_mm"):
         load_device(p)

@@ -117,7 +117,9 @@ def test_renderer_truth_matches_closed_form_sphere(R):
 
 @pytest.fixture(scope="module")
 def sphere_image():
-    return render(SurfaceSpec(7.8, 7.8), "default", SynthOptions(blur_px=0.0, background=False))
+    # aligned (vertex on the working plane): the closed form is for the nominal geometry
+    return render(SurfaceSpec(7.8, 7.8), "default",
+                  SynthOptions(blur_px=0.0, background=False, vertex_offset_um=0.0))
 
 
 def test_rendered_pixels_integrate_to_closed_form_radii(sphere_image):

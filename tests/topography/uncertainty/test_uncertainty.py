@@ -319,13 +319,17 @@ def test_toric_intervals_hold_the_truth_and_are_reproducible(toric):
 
 def test_sharper_image_narrower_and_hidden_half_wider():
     eye = synthetic_eye(1, seed=0)  # toric
-    widths = {}
+    widths, noise_sd = {}, {}
     for s in (0.1, 0.3):
         e, _ = eye_edges(eye, DEV, MERIDIANS, 0, s)
         u = analyze_uncertainty(DEV, e, reconstruct(DEV, e, knots_mm=(1.2, 0.6)), seed=0,
                                 **LIGHT)
         widths[s] = u["simk_ci95_image"]["k2_D"][1] - u["simk_ci95_image"]["k2_D"][0]
-    assert widths[0.1] < 0.6 * widths[0.3]
+        noise_sd[s] = u["simk_sd_components"]["fixed_geometry"]["k2_D"]
+    # the edge-noise part scales with the noise (1/3 here); the exam geometry's part (the
+    # working distance the image cannot see) does not, so the whole interval narrows less
+    assert noise_sd[0.1] < 0.6 * noise_sd[0.3]
+    assert widths[0.1] < 0.85 * widths[0.3]
     # an upper lid hides the cornea above y = 0.8 mm: larger SD above than below
     e, _ = eye_edges(eye, DEV, MERIDIANS, 0, 0.25, keep=lambda x, y: y < 0.8)
     u = analyze_uncertainty(DEV, e, reconstruct(DEV, e, knots_mm=(1.2, 0.6)), seed=0, **LIGHT)
@@ -655,18 +659,55 @@ def _re_exam_coverage(n, meridians, seed, **kw):
                           noise_seed=i, seed=i, **kw) for i in range(n)]
 
 
-def test_exam_to_exam_coverage_reduced():
+@pytest.fixture(scope="module")
+def re_exams_reduced():
+    """12 re-exams of every kind (seed 21): the rows of ``study_re_exam``."""
+    return _re_exam_coverage(12, MERIDIANS, seed=21, **LIGHT)
+
+
+def test_exam_to_exam_coverage_reduced(re_exams_reduced):
     """Re-exams of 12 corneas of every kind, each seen through a new exam drawn from the
     device's repeatability (fixation, tear film, focus) and analysed as one image: the
     exam-to-exam 95 % intervals hold the cornea's own K1 and K2 (binomial: at 95 % coverage,
     >= 10 of 12 with probability 0.98; the full study is ``vrr bench repeatability``), while
-    the this-image intervals, which know nothing of the next exam, miss most of them."""
-    rows = _re_exam_coverage(12, MERIDIANS, seed=21, **LIGHT)
+    the this-image intervals, which know nothing of the next exam, miss most of them but hold
+    the surface each image saw (cornea + that exam's tear film, toricity change, fixation)
+    as often."""
+    rows = re_exams_reduced
     k1 = sum(r["exam_k1_in"] for r in rows)
     k2 = sum(r["exam_k2_in"] for r in rows)
     assert k1 >= 10 and k2 >= 10, (k1, k2)
     image = np.mean([r["image_k1_in"] for r in rows] + [r["image_k2_in"] for r in rows])
     assert image < 0.6
+    seen = [sum(r[f"image_seen_{k}_in"] for r in rows) for k in ("k1", "k2")]
+    assert min(seen) >= 10, seen
     # the intervals are not wide by default: their SD is of the published repeatability
     sd = np.median([r["exam_k2_sd"] for r in rows if r["kind"] in ("normal", "toric")])
     assert 0.05 < sd < 0.2
+
+
+def test_this_image_interval_carries_the_exams_working_distance(re_exams_reduced):
+    """The this-image interval's geometry part against a second method: each re-exam's
+    exact edges (no noise) re-analysed with the nominal device and with the device where the
+    exam really was; the K2 difference is the error the exam's working distance (drawn from
+    the device's focus spread between exams) and camera scale put into this image's K2. Its
+    RMS over the 12 re-exams matches the RMS of the stated geometry SD (sampling error of
+    an RMS of 12: ~20 %). With a positioning prior of 0.003 mm against exams that repeat
+    within 0.01 mm the ratio was 2.0 here (2.9 over 120 re-exams) and the this-image K2
+    interval held the seen surface in 75-85 % of re-exams."""
+    from vrr_clinic.topography.validation.synthetic_exams import re_exam
+
+    rows = re_exams_reduced
+    err = []
+    for i in range(len(rows)):
+        ex = re_exam(i, DEV, seed=21)
+        dev_true = perturbed_device(DEV, ex.d_wd_mm, ex.camera_scale)
+        e0 = noisy_edges(forward_edges(ex.seen, dev_true, n_meridians=MERIDIANS), dev_true,
+                         0.0)
+        e0.sigma_px[:] = ex.sigma_px
+        k2 = [simk(reconstruct(d, e0, knots_mm=(1.2, 0.6)).surface)["k2_D"]
+              for d in (DEV, dev_true)]
+        err.append(k2[0] - k2[1])
+    stated = np.array([r["image_geometry_k2_sd"] for r in rows])
+    ratio = np.sqrt(np.mean(np.square(err)) / np.mean(stated ** 2))
+    assert 0.5 < ratio < 1.6, ratio  # 0.71 (these 12 offsets are small); 2.0 at 0.003 mm

@@ -60,6 +60,9 @@ def bench_repeatability(
         "--paci/--no-paci",
         help="Also GLPI across modelled re-exams of the two real SmartKC sample "
              "photographs.")] = True,
+    decompose: Annotated[bool, typer.Option(
+        "--decompose", help="Also split each this-image error into noise, exam geometry and "
+                            "representation (two more reconstructions per exam).")] = False,
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
 ) -> None:
     """Exam-to-exam Sim-K intervals: coverage on synthetic re-exams (target 90-98 %)."""
@@ -73,7 +76,8 @@ def bench_repeatability(
         raise UserError("--exams must be 1..2000 and --meridians 16..512")
     with contextlib.redirect_stdout(sys.stderr):
         res = {"coverage": run_coverage(exams, meridians, seed, quality,
-                                        progress=lambda m: print(m, file=sys.stderr))}
+                                        progress=lambda m: print(m, file=sys.stderr),
+                                        decompose=decompose)}
         res["coverage"].pop("rows")
         if calibration:
             res["calibration"] = run_calibration()

@@ -29,8 +29,10 @@ import numpy as np
 
 
 def run_coverage(exams: int = 40, meridians: int = 64, seed: int = 2, quality: str = "fast",
-                 device: str = "default", progress=None) -> dict:
-    """Coverage of the exam-to-exam and this-image intervals over ``exams`` re-exams."""
+                 device: str = "default", progress=None, decompose: bool = False) -> dict:
+    """Coverage of the exam-to-exam and this-image intervals over ``exams`` re-exams.
+    ``decompose``: also the this-image error split into its terms (``study_re_exam``) against
+    the posterior's parts, as RMS over the exams (``this_image_terms``)."""
     from vrr_clinic.topography.device import load_device
     from vrr_clinic.topography.validation.synthetic_exams import re_exam, study_re_exam
 
@@ -39,7 +41,7 @@ def run_coverage(exams: int = 40, meridians: int = 64, seed: int = 2, quality: s
     for i in range(exams):
         t = time.perf_counter()
         r = study_re_exam(re_exam(i, dev, seed=seed), dev, n_meridians=meridians,
-                          noise_seed=i, seed=i, quality=quality)
+                          noise_seed=i, seed=i, quality=quality, decompose=decompose)
         r["wall_seconds"] = time.perf_counter() - t
         rows.append(r)
         if progress:
@@ -59,6 +61,15 @@ def run_coverage(exams: int = 40, meridians: int = 64, seed: int = 2, quality: s
                               for k in ("k1", "k2")},
         "this_image": {"k1": rate("image_k1_in"), "k2": rate("image_k2_in")},
         "this_image_vs_seen": {"k1": rate("image_seen_k1_in"), "k2": rate("image_seen_k2_in")},
+        "this_image_vs_seen_ci95": {k: coverage_ci95(sum(r[f"image_seen_{k}_in"] for r in rows),
+                                                     exams) for k in ("k1", "k2")},
+        # the same ratio for the this-image SD against the surface each image saw
+        "this_image_error_sd_ratio": {k: float(np.std([(r[f"seen_{k}_D"] - r[f"estimate_{k}_D"])
+                                                       / r[f"image_{k}_sd"] for r in rows]))
+                                      for k in ("k1", "k2")},
+        "median_width_D": {f"{n}_{k}": float(np.median([np.diff(r[f"{n}_{k}_ci"])[0]
+                                                         for r in rows]))
+                           for n in ("exam", "image") for k in ("k1", "k2")},
         # SD of (truth - estimate) / stated exam-to-exam SD: 1 when the SD is right, < 1 when
         # the interval is wider than the errors need
         "error_sd_ratio": {k: float(np.std([(r[f"truth_{k}_D"] - r[f"estimate_{k}_D"])
@@ -71,8 +82,28 @@ def run_coverage(exams: int = 40, meridians: int = 64, seed: int = 2, quality: s
                                                          if r["kind"] == k]))}
                     for k in kinds},
         "seconds_per_exam_median": statistics.median(r["wall_seconds"] for r in rows),
+        **({"this_image_terms": _terms(rows)} if decompose else {}),
         "rows": rows,
     }
+
+
+def _terms(rows: list[dict]) -> dict:
+    """RMS over the re-exams of each term of the this-image error (``error``, ``noise``,
+    ``geometry``, ``representation``) and of the posterior's matching SD parts (``stated_*``:
+    the fixed-geometry, geometry and resolution SDs, and the whole this-image SD)."""
+    def rms(v):
+        return float(np.sqrt(np.mean(np.square(v))))
+
+    out = {}
+    for k in ("k1_D", "k2_D"):
+        t = [r[f"terms_{k}"] for r in rows]
+        c = [r["image_sd_components"][k] for r in rows]
+        out[k] = {"error": rms([r[f"estimate_{k}"] - r[f"seen_{k}"] for r in rows]),
+                  **{n: rms([x[n] for x in t]) for n in ("noise", "geometry", "representation")},
+                  **{f"stated_{n}": rms([x[n] for x in c])
+                     for n in ("noise", "geometry", "resolution")},
+                  "stated": rms([r[f"image_{k[:2]}_sd"] for r in rows])}
+    return out
 
 
 def coverage_ci95(hits: int, n: int) -> list[float]:
@@ -119,7 +150,9 @@ def run_calibration(draws: int = 2000, meridians: int = 128, device: str = "defa
         rec = reconstruct(dev, e, knots_mm=(1.2, 0.5))
         model = build_linear_model(dev, e, rec)
         resp = exact_theta_response(dev, e, rec, model)
-        foc = float(np.sqrt(max(rep.focus_sd_mm ** 2 - dev.positioning_sd_mm ** 2, 0.0)))
+        # no posterior here: the whole spread of an exam's working distance, as the
+        # re-exams draw it (``re_exam``)
+        foc = float(max(rep.focus_sd_mm, dev.positioning_sd_mm))
         t = time.perf_counter()
         d = coefficient_perturbations(rec.surface, rep, draws, np.random.default_rng(0),
                                       focus_response=None if resp is None else resp[:, 0],
@@ -212,8 +245,8 @@ def bench_notes(cov: dict, glpi: dict | None = None) -> list[str]:
            f"95 %: {ci['k1'][0]:.2f}-{ci['k1'][1]:.2f}), K2 {e['k2']:.2f} "
            f"({ci['k2'][0]:.2f}-{ci['k2'][1]:.2f}) hold the cornea's own Sim-K (this-image "
            f"intervals: {im['k1']:.2f} / {im['k2']:.2f}; against the surface each image saw "
-           f"{seen['k1']:.2f} / {seen['k2']:.2f}); {cov['seconds_per_exam_median']:.1f} s per "
-           "exam."]
+           f"{seen['k1']:.2f} / {seen['k2']:.2f}{_ratio_note(cov)}); "
+           f"{cov['seconds_per_exam_median']:.1f} s per exam."]
     if glpi:
         out.append("GLPI over modelled re-exams of the real SmartKC sample photographs "
                    "(`vrr bench repeatability`, glpi_re_exams): " + "; ".join(
@@ -222,3 +255,13 @@ def bench_notes(cov: dict, glpi: dict | None = None) -> list[str]:
                        f"{v['fraction_suspect_or_worse']:.0%} of re-exams >= 30"
                        for k, v in glpi.items() if v.get("exams")) + ".")
     return out
+
+
+def _ratio_note(cov: dict) -> str:
+    """The this-image error SD over its stated SD and the median widths, when measured."""
+    r, w = cov.get("this_image_error_sd_ratio"), cov.get("median_width_D")
+    if not r or not w:
+        return ""
+    return (f", error SD / stated SD {r['k1']:.2f} / {r['k2']:.2f}, median width "
+            f"{w['image_k1']:.3f} / {w['image_k2']:.3f} D; exam-to-exam width "
+            f"{w['exam_k1']:.2f} / {w['exam_k2']:.2f} D")

@@ -54,10 +54,11 @@ class NuisancePrior:
     error after calibration (Gaussian, mean 0). ``noise_scale_log_sd``: log-normal prior
     (median 1) on the factor multiplying the detector's reported edge errors.
     ``log10_lambda_halfwidth``: the regularisation weight is log-uniform within this many
-    decades of its marginal-likelihood optimum.
+    decades of its marginal-likelihood optimum. The defaults are the default device's
+    (:meth:`for_device`).
     """
 
-    working_distance_sd_mm: float = 0.003
+    working_distance_sd_mm: float = 0.01
     camera_scale_sd: float = 5e-5
     noise_scale_log_sd: float = 0.5
     log10_lambda_halfwidth: float = 3.0

@@ -244,11 +244,19 @@ def re_exam(i: int, device, seed: int = 0, kind: str | None = None, rep=None,
 
 
 def study_re_exam(ex: ReExam, device, *, n_meridians: int = 256, knots_mm=(1.2, 0.6),
-                  noise_seed: int = 0, seed: int = 0, **uncertainty_kw) -> dict:
+                  noise_seed: int = 0, seed: int = 0, decompose: bool = False,
+                  **uncertainty_kw) -> dict:
     """Reconstruct + uncertainty of one re-exam (exact edges of the surface it saw, through
     the device moved by its working-distance and scale errors, plus edge noise; analysed
     with the nominal device); whether the exam-to-exam (``simk_ci95``) and the this-image
-    (``simk_ci95_image``) intervals hold the cornea's own Sim-K."""
+    (``simk_ci95_image``) intervals hold the cornea's own Sim-K.
+
+    ``decompose``: also split the this-image error (estimate - the seen surface's K1, K2)
+    into ``noise`` (estimate - the reconstruction of the same edges without noise),
+    ``geometry`` (that reconstruction - the one with the device where the exam really was)
+    and ``representation`` (the latter - the seen surface: spline and smoothing), two more
+    reconstructions; ``terms_k1_D`` / ``terms_k2_D``, beside the posterior's own parts
+    (``image_sd_components``)."""
     from ..analysis.maps import simk
     from ..reconstruct.forward import forward_edges, noisy_edges
     from ..reconstruct.normals_fit import reconstruct
@@ -281,5 +289,22 @@ def study_re_exam(ex: ReExam, device, *, n_meridians: int = 256, knots_mm=(1.2, 
     out["image_seen_k1_in"] = bool(ci["k1_D"][0] <= ss["k1_D"] <= ci["k1_D"][1])
     out["image_seen_k2_in"] = bool(ci["k2_D"][0] <= ss["k2_D"] <= ci["k2_D"][1])
     out["exam_k1_sd"], out["exam_k2_sd"] = u["simk_sd"]["k1_D"], u["simk_sd"]["k2_D"]
+    out["image_k1_sd"], out["image_k2_sd"] = (u["simk_sd_image"]["k1_D"],
+                                              u["simk_sd_image"]["k2_D"])
+    out["image_geometry_k2_sd"] = u["simk_sd_components"]["geometry"]["k2_D"]
+    comp = u["simk_sd_components"]
+    out["image_sd_components"] = {k: {"noise": comp["fixed_geometry"][k],
+                                      "geometry": comp["geometry"][k],
+                                      "resolution": comp["resolution"][k]}
+                                  for k in ("k1_D", "k2_D")}
+    if decompose:
+        e0 = noisy_edges(fwd, dev_true, 0.0)
+        e0.sigma_px[:] = ex.sigma_px
+        nom = simk(reconstruct(device, e0, knots_mm=tuple(knots_mm)).surface)
+        true = simk(reconstruct(dev_true, e0, knots_mm=tuple(knots_mm)).surface)
+        for k in ("k1_D", "k2_D"):
+            out[f"terms_{k}"] = {"noise": u["simk_estimate"][k] - nom[k],
+                                 "geometry": nom[k] - true[k],
+                                 "representation": true[k] - ss[k]}
     out["exam_percentile"] = u.get("simk_ci95_exam_percentile")
     return out
