@@ -292,7 +292,7 @@ def stage_uncertainty(b, ctx) -> dict:
         )
 
         ctx.tick(f"uncertainty: exam-to-exam coverage, {b.unc_reexams} re-exams")
-        cov = run_coverage(b.unc_reexams, 64, seed=2, quality="fast")
+        cov = run_coverage(b.unc_reexams, 64, seed=2, quality="fast", decompose=True)
         ctx.tick(f"uncertainty: GLPI over {b.unc_reexams} modelled re-exams of the SmartKC "
                  "sample photographs")
         notes.extend(bench_notes(cov, run_glpi_repeatability(b.unc_reexams)))

@@ -247,6 +247,15 @@ def bench_notes(cov: dict, glpi: dict | None = None) -> list[str]:
            f"intervals: {im['k1']:.2f} / {im['k2']:.2f}; against the surface each image saw "
            f"{seen['k1']:.2f} / {seen['k2']:.2f}{_ratio_note(cov)}); "
            f"{cov['seconds_per_exam_median']:.1f} s per exam."]
+    terms = cov.get("this_image_terms")
+    if terms:
+        k = terms["k2_D"]
+        out.append("This-image K2 error against the surface each image saw, split by re-analysing "
+                   "its exact edges (RMS over the re-exams, actual / stated by the posterior): "
+                   f"edge noise {k['noise']:.3f} / {k['stated_noise']:.3f} D, exam geometry "
+                   f"{k['geometry']:.3f} / {k['stated_geometry']:.3f} D, representation "
+                   f"{k['representation']:.3f} / {k['stated_resolution']:.3f} D; total "
+                   f"{k['error']:.3f} / {k['stated']:.3f} D.")
     if glpi:
         out.append("GLPI over modelled re-exams of the real SmartKC sample photographs "
                    "(`vrr bench repeatability`, glpi_re_exams): " + "; ".join(
