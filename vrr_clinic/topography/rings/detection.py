@@ -156,6 +156,7 @@ class RingDetection:
             "median_sigma_px": float(np.nanmedian(self.sigma_px)) if self.found.any() else None,
             "noise_sigma": self.noise_sigma,
             "blur_sigma_px": self.extra.get("blur_sigma_px"),
+            "curvature_blur_sigma_px": self.extra.get("curvature_blur_sigma_px"),
             "reflex_px": list(self.reflex_px),
             "confidence": self.overall_confidence,
             "ring_confidence": [round(float(v), 4) for v in self.ring_confidence],
@@ -286,13 +287,19 @@ def detect_rings(image, device: Device | str | None = None, n_meridians: int = 2
                                 polk, spacing, reach, refine=center_px is None)
             if np.isfinite(det2[2]).sum() > np.isfinite(det[2]).sum():
                 det, sg = det2, sg2
-    cx, cy, Rk, Sk, Qk, res, blur_var = det
+    cx, cy, Rk, Sk, Qk, res, blur_var, cand = det
+    blur_iso = cand.blur_var_isolated()
     Rk = _reject_off_ring(Rk, angles)
     cx, cy = cx + x0, cy + y0
     # the gradient maximum of a blurred curved edge sits s_b^2 / (2 r) inside the edge
-    # (0.02 px on the innermost ring of a 0.7 px blur): put it back, the rings being
-    # near-circles about the centre
-    Rk = Rk + curvature_bias_px(Rk, blur_var)
+    # (the factor 1/2 is exact to first order in s_b / r for a Gaussian blur, whatever the
+    # edge filter's own scale; :func:`.edges.curvature_bias_px`): put it back, the rings
+    # being near-circles about the centre. s_b is the image's own blur with the
+    # neighbouring edges' overlap taken out (on rings 2-3 px apart the plain peak width
+    # reads it up to 2x small, and the correction 4x small); the plain one where that
+    # cannot be measured
+    curv_var = blur_iso if np.isfinite(blur_iso) else blur_var
+    Rk = Rk + curvature_bias_px(Rk, curv_var)
     found = np.isfinite(Rk)
     spacing_f = np.nanmedian(np.abs(np.diff(Rk, axis=0))) if found.sum() > 2 else 1.0
     with np.errstate(invalid="ignore"):
@@ -302,6 +309,8 @@ def detect_rings(image, device: Device | str | None = None, n_meridians: int = 2
     Sk = np.where(found, Sk, np.nan)
     rc = _ring_center(Rk, cx, cy, angles)
     extra = {"blur_sigma_px": math.sqrt(blur_var),
+             # the blur that sets the curvature correction
+             "curvature_blur_sigma_px": math.sqrt(curv_var),
              # the reflex centre (circles fitted to the innermost edges); ``center_px`` is
              # the origin of the meridians, within a pixel or two of it
              "reflex_px": [float(cx), float(cy)] if rc is None else [rc[0], rc[1]],
@@ -369,7 +378,7 @@ def _detect_from(gray, sat, c, angles, dr_px, sg, noise, K, polk, spacing_exp, r
                                         spacing_exp)
         Rk = _reject_disturbed_bands(P, valid, r_min, dr_px, Rk, polk, sg, n_meridians)
         Sk = np.where(np.isfinite(Rk), Sk, np.nan)
-        cur = (cx, cy, Rk, Sk, Qk, res, blur_var)
+        cur = (cx, cy, Rk, Sk, Qk, res, blur_var, cand)
         if det is not None and np.isfinite(Rk).sum() < 0.95 * np.isfinite(det[2]).sum():
             break  # the move made the detection worse: keep the previous one
         det = cur
