@@ -22,27 +22,19 @@ class _Candidates:
     snr: np.ndarray  # |D| / noise_D
     sig: np.ndarray  # radial 1-sigma (px)
     cnt: np.ndarray
-    #: what :meth:`blur_var_isolated` needs (the polar profile and the peaks' samples)
+    #: what :meth:`blur_var_isolated` needs (the polar profile, the peaks' samples, the
+    #: noise in D, the radial step, the plain blur variance)
     _iso_args: tuple | None = None
 
     def blur_var_isolated(self) -> float:
         """The edge blur variance (px^2) with the neighbouring edges' overlap taken out
-        (:func:`_edge_blur_var_isolated`, measured with a one-sample filter), computed on
-        demand (the detection needs it once, for its final pass); NaN: not measurable."""
+        (:func:`_edge_blur_var_isolated`), computed on demand (the detection needs it once,
+        for its final pass); NaN: not measurable."""
         if self._iso_args is None:
             return float("nan")
-        from scipy.ndimage import gaussian_filter1d
-
-        P, oj, ov, nd, dr = self._iso_args
-        M, R = P.shape
-        Dn = gaussian_filter1d(P.astype(np.float64), 1.0, axis=1, order=1) / dr
-        jn = np.clip(oj, 2, R - 3)
-        rows = np.arange(M)[:, None]
-        bn = np.argmax(np.stack([np.abs(Dn[rows, jn + o]) * (np.sign(Dn[rows, jn + o])
-                                                              == np.sign(ov))
-                                 for o in (-2, -1, 0, 1, 2)]), axis=0) - 2
-        return _edge_blur_var_isolated(Dn, jn + bn, self.cnt, np.abs(ov) / nd, dr, dr,
-                                       self.r, self.pol)
+        P, oj, dr, plain = self._iso_args
+        return _edge_blur_var_isolated(P, oj, dr, self.r, self.pol, self.cnt, self.snr,
+                                       plain)
 
 def _polar(gray, center, angles, r0, dr, n_r):
     import cv2
@@ -92,9 +84,6 @@ def _edges(P, valid, r, dr, sigma_px, noise, sat_mask, contrast_floor: float = 0
     cand = _Candidates(np.ascontiguousarray(cr, dtype=np.float64),
                        np.sign(ov).astype(np.int64), np.abs(ov) / nd,
                        np.sqrt(sg * sg + 0.02**2), cnt)
-    # the blur behind the curvature correction is measured with the finest filter (one
-    # sample), where a peak's width still responds to the blur on rings 2 px apart
-    cand._iso_args = (P, oj, ov, nd, dr)
     if sigma_px > 1.2:
         # the blur is measured with a narrow (1 px) filter: a wide one's peak width is
         # dominated by the filter itself
@@ -103,8 +92,11 @@ def _edges(P, valid, r, dr, sigma_px, noise, sat_mask, contrast_floor: float = 0
         rows = np.arange(M)[:, None]
         best = np.argmax(np.stack([np.abs(D1[rows, jj + o]) for o in (-2, -1, 0, 1, 2)]),
                          axis=0) - 2
-        return cand, nd, _edge_blur_var(D1, jj + best, cnt, np.abs(ov) / nd, dr, 1.0)
-    return cand, nd, _edge_blur_var(D, oj, cnt, np.abs(ov) / nd, dr, sigma_px)
+        bv = _edge_blur_var(D1, jj + best, cnt, np.abs(ov) / nd, dr, 1.0)
+    else:
+        bv = _edge_blur_var(D, oj, cnt, np.abs(ov) / nd, dr, sigma_px)
+    cand._iso_args = (P, oj, dr, bv)
+    return cand, nd, bv
 
 
 def _edge_blur_var(D, oj, cnt, snr, dr, sigma_px) -> float:
@@ -134,74 +126,80 @@ def _edge_blur_var(D, oj, cnt, snr, dr, sigma_px) -> float:
     return float(max(np.median(var) - sigma_px * sigma_px, 0.0))
 
 
-def _edge_blur_var_isolated(D, oj, cnt, snr, dr, sigma_px, r, pol,
-                            max_points: int = 4000) -> float:
-    """:func:`_edge_blur_var` with the neighbouring edges' overlap taken out.
+def _peak_values(P, oj, dr, s_px):
+    """|D| at each peak near samples ``oj`` (within 2 samples) of the profile ``P`` filtered
+    by a derivative of Gaussian of scale ``s_px``: the log-parabola's top through the three
+    samples about the largest."""
+    from scipy.ndimage import gaussian_filter1d
 
-    On rings a few px apart the filtered peaks overlap: an edge's neighbours of opposite
-    polarity, ``d`` px away, narrow its peak (at a 2.7 px spacing and a 0.85 px blur the
-    three-point width of the detection filter reads 0.52 px). Each strong peak's measured
-    three-point log-curvature width v (``D`` filtered at ``sigma_px``; samples ``oj``) is
-    matched to the log-curvature width -1 / (ln D)'' of a sum of Gaussians of one variance
-    S^2 = sigma_px^2 + s_b^2 centred at the detected positions ``r`` of the edge and of its
-    two neighbours either side, of equal contrast and their own polarities ``pol`` (a train
-    of blurred steps), searching s_b over 0-4 px: the first crossing where the model's width
-    still responds to the blur (slope dv/dS^2 >= 0.3; an isolated edge's is 1 -- closer
-    than about 2 S the width hardly depends on S and the crossing is noise). The median of
-    s_b^2 over the peaks (up to ``max_points`` of them, evenly taken); NaN when fewer than
-    20 peaks, or a fifth of them, give one. Where the neighbours are several S away (the
-    SmartKC photographs' 6 px spacing at a 1.5 px blur) it is the plain estimate."""
-    M, Pm = oj.shape
+    M, R = P.shape
+    D = np.abs(gaussian_filter1d(P.astype(np.float64), s_px / dr, axis=1, order=1) / dr)
+    rows = np.arange(M)[:, None]
+    j0 = np.clip(oj, 3, R - 4)
+    b = np.argmax(np.stack([D[rows, j0 + o] for o in (-2, -1, 0, 1, 2)]), axis=0) - 2
+    j = j0 + b
+    with np.errstate(divide="ignore", invalid="ignore"):
+        la, lb, lc = (np.log(D[rows, j + o] + 1e-30) for o in (-1, 0, 1))
+        den = la - 2.0 * lb + lc
+        top = np.where(den < 0, lb - np.clip((la - lc) ** 2 / (8.0 * den), -1.0, 0.0), lb)
+    return np.exp(top)
+
+
+def _edge_blur_var_isolated(P, oj, dr, r, pol, cnt, snr, plain_var: float,
+                            max_points: int = 4000) -> float:
+    """The image's edge blur variance s_b^2 (px^2) from the edges' response at two filter
+    scales, with the neighbouring edges' overlap in the model.
+
+    On rings a few px apart the filtered peaks overlap: neighbours of opposite polarity
+    narrow a peak, and the three-point peak width of :func:`_edge_blur_var` reads the blur
+    short -- 0.0, 0.19 and 0.82 px for a 0.85 px blur at 2.2, 2.7 and 4.3 px spacings, and
+    the curvature correction 4x small or none. A blurred step of contrast C filtered by a
+    derivative of Gaussian of scale s peaks at C / (sqrt(2 pi) S), S^2 = s^2 + s_b^2; with
+    its neighbours (a train of equal steps at the detected positions ``r``, their own
+    polarities ``pol``, two either side) the peak is C sum_i a_i exp(-dx_i^2 / 2 S^2) /
+    (sqrt(2 pi) S). The ratio of the peak values at the scales s1 = one sample and s2 =
+    max(1 px, the plain estimate) does not depend on C; matched over s_b in 0-4 px
+    (0.01 px steps) for each strong peak (SNR >= 20; up to ``max_points``, evenly taken),
+    the median of s_b^2 over the peaks whose ratio the model meets within 2 %. On the
+    constructed trains above: 0.86, 0.87 and 0.85 px (0.82 px at 1.8 px). NaN when fewer
+    than 20 peaks (or a fifth of them) qualify."""
+    M, Pm = r.shape
     cols = np.arange(Pm)[None, :]
-    use = (cols < cnt[:, None]) & (snr >= 20.0) & (oj >= 1) & (oj < D.shape[1] - 1)
+    use = (cols < cnt[:, None]) & (snr >= 20.0)
     if use.sum() < 20:
         return float("nan")
+    s1 = dr
+    s2 = max(1.0, math.sqrt(max(plain_var, 0.0)))
+    A1 = _peak_values(P, oj, dr, s1)
+    A2 = _peak_values(P, oj, dr, s2)
     mi, pi = np.nonzero(use)
     if mi.size > max_points:
         take = np.linspace(0, mi.size - 1, max_points).astype(np.int64)
         mi, pi = mi[take], pi[take]
-    j = oj[mi, pi]
     with np.errstate(divide="ignore", invalid="ignore"):
-        den = (np.log(np.abs(D[mi, j - 1])) - 2.0 * np.log(np.abs(D[mi, j]))
-               + np.log(np.abs(D[mi, j + 1])))
-        v = -dr * dr / den
-    ok = np.isfinite(v) & (den < 0)
-    mi, pi, v = mi[ok], pi[ok], v[ok]
-    if v.size < 20:
-        return float("nan")
-    dx = np.zeros((v.size, 5))
-    a = np.zeros((v.size, 5))
+        rho = A1[mi, pi] / A2[mi, pi]
+    dx = np.zeros((mi.size, 5))
+    a = np.zeros((mi.size, 5))
     for q, o in enumerate((-2, -1, 0, 1, 2)):
         pj = pi + o
         inside = (pj >= 0) & (pj < cnt[mi])
         pjc = np.clip(pj, 0, Pm - 1)
         dx[:, q] = np.where(inside, r[mi, pjc] - r[mi, pi], 0.0)
         a[:, q] = np.where(inside, pol[mi, pjc] * pol[mi, pi], 0.0)
-    grid = np.arange(0.0, 4.001, 0.025)
-    S2g = sigma_px * sigma_px + grid * grid
-    W = np.full((v.size, grid.size), np.nan)
-    for i, S2 in enumerate(S2g):
-        G = a * np.exp(-0.5 * dx * dx / S2)
-        D0 = G.sum(axis=1)
-        D1 = (G * dx).sum(axis=1) / S2
-        D2 = (G * (dx * dx / S2 - 1.0)).sum(axis=1) / S2
+    grid = np.arange(0.0, 4.001, 0.01)
+    best = np.full(mi.size, np.nan)
+    bestd = np.full(mi.size, np.inf)
+    for g in grid:
+        S1, S2 = s1 * s1 + g * g, s2 * s2 + g * g
+        m1 = np.sum(a * np.exp(-0.5 * dx * dx / S1), axis=1) / math.sqrt(S1)
+        m2 = np.sum(a * np.exp(-0.5 * dx * dx / S2), axis=1) / math.sqrt(S2)
         with np.errstate(divide="ignore", invalid="ignore"):
-            kap = (D2 * D0 - D1 * D1) / (D0 * D0)
-            W[:, i] = np.where((D0 > 0) & (kap < 0), -1.0 / kap, np.nan)
-    d = W - v[:, None]
-    slope = (W[:, 1:] - W[:, :-1]) / (S2g[1:] - S2g[:-1])[None, :]
-    cross = (d[:, :-1] <= 0) & (d[:, 1:] > 0) & (slope >= 0.3)
-    has = cross.any(axis=1)
-    first = np.argmax(cross, axis=1)
-    n = np.arange(v.size)
-    d0, d1 = d[n, first], d[n, first + 1]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t = np.clip(d0 / (d0 - d1), 0.0, 1.0)
-    sb2 = S2g[first] + t * (S2g[first + 1] - S2g[first]) - sigma_px * sigma_px
-    # a peak narrower than the model's at no blur, where the width does respond: no blur
-    below = ~has & (d[:, 0] > 0) & (slope[:, 0] >= 0.3)
-    est = np.concatenate([sb2[has], np.zeros(int(below.sum()))])
-    if est.size < 20 or est.size < 0.2 * v.size:
+            d = np.abs(m1 / m2 - rho) / rho
+        better = (m1 > 0) & (m2 > 0) & (d < bestd)
+        best = np.where(better, g * g, best)
+        bestd = np.where(better, d, bestd)
+    est = best[bestd < 0.02]
+    if est.size < 20 or est.size < 0.2 * mi.size:
         return float("nan")
     return float(np.median(est))
 
