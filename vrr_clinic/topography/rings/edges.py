@@ -159,13 +159,18 @@ def _edge_blur_var_isolated(P, oj, dr, r, pol, cnt, snr, plain_var: float,
     polarities ``pol``, two either side) the peak is C sum_i a_i exp(-dx_i^2 / 2 S^2) /
     (sqrt(2 pi) S). The ratio of the peak values at the scales s1 = one sample and s2 =
     max(1 px, the plain estimate) does not depend on C; matched over s_b in 0-4 px
-    (0.01 px steps) for each strong peak (SNR >= 20; up to ``max_points``, evenly taken),
+    (0.01 px steps) for each strong peak (SNR >= 20, or >= 8 where fewer than 200 are; up
+    to ``max_points``, evenly taken),
     the median of s_b^2 over the peaks whose ratio the model meets within 2 %. On the
     constructed trains above: 0.86, 0.87 and 0.85 px (0.82 px at 1.8 px). NaN when fewer
     than 20 peaks (or a fifth of them) qualify."""
     M, Pm = r.shape
     cols = np.arange(Pm)[None, :]
     use = (cols < cnt[:, None]) & (snr >= 20.0)
+    if use.sum() < 200:
+        # a noisy photograph (6 grey levels on the SmartKC crop leave no edge at SNR 20):
+        # the edges at SNR >= 8, whose median is still close (without any, no correction)
+        use = (cols < cnt[:, None]) & (snr >= 8.0)
     if use.sum() < 20:
         return float("nan")
     s1 = dr
