@@ -76,7 +76,8 @@ def test_a_normal_cornea(result):
     "jpeg 40",
     "noise 6", "gamma 0.6",
     # a known limit: on this 0.8x reduction the tone curve moves the distance fit's band
-    # centres enough for 0.32 D (the full-resolution photograph: 0.22 D)
+    # centres enough for 0.32 D (the full-resolution photograph: 0.22 D); why: the test
+    # below
     pytest.param("gamma 1.6", marks=pytest.mark.xfail(strict=True, reason="0.32 D > 0.25"))])
 def test_variants_of_the_photograph_agree(photo, result, variant):
     """The same photograph rotated by 90 deg, zoomed in and out (its rings then 4 px apart
@@ -167,3 +168,24 @@ def test_an_outlier_after_the_last_iteration_does_not_set_the_error_estimate(var
     r = analyze_image(make_variant(img, variant), "smartkc")
     assert r.reconstruction.info["slope_rms_mrad"] < 2.0
     assert r.fit_rms_um < 1.0 and r.reliable
+
+
+def test_why_a_tone_curve_moves_the_sim_k(photo, result):
+    """Gamma 1.6 on this crop moves the Sim-K by about +0.3 D, in two parts measured here:
+    the cone's opening, a soft dark -> bright edge whose steepest point the tone curve moves
+    toward its bright side, reads 0.1-0.3 % larger (the focal length with it: about +0.1 D);
+    and the narrow bright mires' edges move toward their centres by 0.03-0.17 px, the
+    mires being asymmetric, so the band centres move inward by about 0.02 px and the
+    distance fit puts the eye 0.04-0.12 mm nearer (2.3 D/mm: about +0.2 D)."""
+    g = analyze_image(make_variant(photo, "gamma 1.6"), "smartkc")
+    df = g.geometry.focal_px / result.geometry.focal_px - 1.0
+    assert 0.001 < df < 0.003
+    dd = g.geometry.working_distance_mm - result.geometry.working_distance_mm
+    assert -0.12 < dd < -0.04
+    R0, R1 = result.detection.radius_px, g.detection.radius_px
+    bc = np.nanmedian(0.5 * (R1[:-1] + R1[1:]) - 0.5 * (R0[:-1] + R0[1:]), axis=1)[1:21]
+    assert -0.04 < float(np.median(bc)) < -0.005
+    edge = np.nanmedian(R1 - R0, axis=1)[1:21]
+    assert np.all(edge[1::2] > 0.0) and np.all(edge[0::2] < 0.0)  # the mires narrow
+    dk = 0.5 * (g.simk["k1_D"] + g.simk["k2_D"] - result.simk["k1_D"] - result.simk["k2_D"])
+    assert 0.2 < dk < 0.4

@@ -19,7 +19,7 @@ is in view.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -49,6 +49,9 @@ class ApertureCircle:
     rms_px: float
     n_points: int
     arc_fraction: float
+    #: the rim's edge points kept by the fit (image x, y in px), for checks against them
+    x_px: np.ndarray | None = field(default=None, repr=False, compare=False)
+    y_px: np.ndarray | None = field(default=None, repr=False, compare=False)
 
     def to_json(self) -> dict:
         """JSON-ready dict."""
@@ -253,4 +256,4 @@ def detect_aperture(gray: np.ndarray, reflex_px, pattern_extent_px: float,
     n_eff = max(3.0, 36.0 * arc)
     sd = math.hypot(rms / math.sqrt(n_eff), PARTIAL_ARC_SD_REL * (1.0 - arc) * r)
     return ApertureCircle((float(cx), float(cy)), float(r), float(sd), rms, int(keep.sum()),
-                          arc)
+                          arc, x[keep].copy(), y[keep].copy())
