@@ -146,7 +146,7 @@ def _peak_values(P, oj, dr, s_px):
 
 
 def _edge_blur_var_isolated(P, oj, dr, r, pol, cnt, snr, plain_var: float,
-                            max_points: int = 4000) -> float:
+                            max_points: int = 3000) -> float:
     """The image's edge blur variance s_b^2 (px^2) from the edges' response at two filter
     scales, with the neighbouring edges' overlap in the model.
 
@@ -159,11 +159,11 @@ def _edge_blur_var_isolated(P, oj, dr, r, pol, cnt, snr, plain_var: float,
     polarities ``pol``, two either side) the peak is C sum_i a_i exp(-dx_i^2 / 2 S^2) /
     (sqrt(2 pi) S). The ratio of the peak values at the scales s1 = one sample and s2 =
     max(1 px, the plain estimate) does not depend on C; matched over s_b in 0-4 px
-    (0.01 px steps) for each strong peak (SNR >= 20, or >= 8 where fewer than 200 are; up
-    to ``max_points``, evenly taken),
-    the median of s_b^2 over the peaks whose ratio the model meets within 2 %. On the
-    constructed trains above: 0.86, 0.87 and 0.85 px (0.82 px at 1.8 px). NaN when fewer
-    than 20 peaks (or a fifth of them) qualify."""
+    (0.05 px steps, then 0.005 px about the best) for each strong peak (SNR >= 20, or >= 8
+    where fewer than 200 are; up to ``max_points``, evenly taken), the median of s_b^2 over
+    the peaks whose ratio the model meets within 2 %. On the constructed trains above:
+    0.86, 0.87 and 0.85 px (0.82 px at 1.8 px). NaN when fewer than 20 peaks (or a fifth
+    of them) qualify."""
     M, Pm = r.shape
     cols = np.arange(Pm)[None, :]
     use = (cols < cnt[:, None]) & (snr >= 20.0)
@@ -191,18 +191,31 @@ def _edge_blur_var_isolated(P, oj, dr, r, pol, cnt, snr, plain_var: float,
         pjc = np.clip(pj, 0, Pm - 1)
         dx[:, q] = np.where(inside, r[mi, pjc] - r[mi, pi], 0.0)
         a[:, q] = np.where(inside, pol[mi, pjc] * pol[mi, pi], 0.0)
-    grid = np.arange(0.0, 4.001, 0.01)
+    def ratio(g):  # the model's ratio at blur g (array over the peaks, or a scalar)
+        S1, S2 = s1 * s1 + g * g, s2 * s2 + g * g
+        m1 = np.sum(a * np.exp(-0.5 * dx * dx / S1[:, None]), axis=1) / np.sqrt(S1)
+        m2 = np.sum(a * np.exp(-0.5 * dx * dx / S2[:, None]), axis=1) / np.sqrt(S2)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return np.where((m1 > 0) & (m2 > 0), m1 / m2, np.nan)
+
+    # coarse (0.05 px) then fine (0.005 px) about each peak's best
     best = np.full(mi.size, np.nan)
     bestd = np.full(mi.size, np.inf)
-    for g in grid:
-        S1, S2 = s1 * s1 + g * g, s2 * s2 + g * g
-        m1 = np.sum(a * np.exp(-0.5 * dx * dx / S1), axis=1) / math.sqrt(S1)
-        m2 = np.sum(a * np.exp(-0.5 * dx * dx / S2), axis=1) / math.sqrt(S2)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            d = np.abs(m1 / m2 - rho) / rho
-        better = (m1 > 0) & (m2 > 0) & (d < bestd)
-        best = np.where(better, g * g, best)
+    for g in np.arange(0.0, 4.001, 0.05):
+        with np.errstate(invalid="ignore"):
+            d = np.abs(ratio(np.full(mi.size, g)) - rho) / rho
+        better = np.isfinite(d) & (d < bestd)
+        best = np.where(better, g, best)
         bestd = np.where(better, d, bestd)
+    g0 = np.nan_to_num(best, nan=0.0)
+    for off in np.arange(-0.05, 0.0501, 0.005):
+        g = np.maximum(g0 + off, 0.0)
+        with np.errstate(invalid="ignore"):
+            d = np.abs(ratio(g) - rho) / rho
+        better = np.isfinite(d) & (d < bestd)
+        best = np.where(better, g, best)
+        bestd = np.where(better, d, bestd)
+    best = best * best
     est = best[bestd < 0.02]
     if est.size < 20 or est.size < 0.2 * mi.size:
         return float("nan")
