@@ -162,7 +162,7 @@ def _edge_blur_var_isolated(P, oj, dr, r, pol, cnt, snr, plain_var: float,
     (0.05 px steps, then 0.005 px about the best) for each strong peak (SNR >= 20, or >= 8
     where fewer than 200 are; up to ``max_points``, evenly taken), the median of s_b^2 over
     the peaks whose ratio the model meets within 2 %. On the constructed trains above:
-    0.86, 0.87 and 0.85 px (0.82 px at 1.8 px). NaN when fewer than 20 peaks (or a fifth
+    0.84, 0.88 and 0.85 px (0.79 px at 1.8 px). NaN when fewer than 20 peaks (or a fifth
     of them) qualify."""
     M, Pm = r.shape
     cols = np.arange(Pm)[None, :]
