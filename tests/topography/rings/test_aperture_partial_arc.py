@@ -16,9 +16,9 @@ from vrr_clinic.topography.validation.variants import crop
 
 @pytest.mark.parametrize("kind", ["normal", "keratoconus"])
 def test_off_centre_crop_rim_is_the_photographs_own_partial_arc(kind):
-    from vrr_clinic.bench.topography.robustness import sample_photo
+    from vrr_clinic.resources import sample_patient
 
-    img = load_image(sample_photo(kind))
+    img = load_image(sample_patient(f"smartkc-{kind}") / "placido.jpg")
     H, W = img.shape[:2]
     frac, shift = 0.7, (0.6, -0.5)  # the robustness set's "crop off-centre"
     h, w = int(round(H * frac)), int(round(W * frac))
