@@ -22,7 +22,19 @@ class _Candidates:
     snr: np.ndarray  # |D| / noise_D
     sig: np.ndarray  # radial 1-sigma (px)
     cnt: np.ndarray
+    #: what :meth:`blur_var_isolated` needs (the polar profile, the peaks' samples, the
+    #: noise in D, the radial step, the plain blur variance)
+    _iso_args: tuple | None = None
 
+    def blur_var_isolated(self) -> float:
+        """The edge blur variance (px^2) with the neighbouring edges' overlap taken out
+        (:func:`_edge_blur_var_isolated`), computed on demand (the detection needs it once,
+        for its final pass); NaN: not measurable."""
+        if self._iso_args is None:
+            return float("nan")
+        P, oj, dr, plain = self._iso_args
+        return _edge_blur_var_isolated(P, oj, dr, self.r, self.pol, self.cnt, self.snr,
+                                       plain)
 
 def _polar(gray, center, angles, r0, dr, n_r):
     import cv2
@@ -80,8 +92,11 @@ def _edges(P, valid, r, dr, sigma_px, noise, sat_mask, contrast_floor: float = 0
         rows = np.arange(M)[:, None]
         best = np.argmax(np.stack([np.abs(D1[rows, jj + o]) for o in (-2, -1, 0, 1, 2)]),
                          axis=0) - 2
-        return cand, nd, _edge_blur_var(D1, jj + best, cnt, np.abs(ov) / nd, dr, 1.0)
-    return cand, nd, _edge_blur_var(D, oj, cnt, np.abs(ov) / nd, dr, sigma_px)
+        bv = _edge_blur_var(D1, jj + best, cnt, np.abs(ov) / nd, dr, 1.0)
+    else:
+        bv = _edge_blur_var(D, oj, cnt, np.abs(ov) / nd, dr, sigma_px)
+    cand._iso_args = (P, oj, dr, bv)
+    return cand, nd, bv
 
 
 def _edge_blur_var(D, oj, cnt, snr, dr, sigma_px) -> float:
@@ -109,6 +124,102 @@ def _edge_blur_var(D, oj, cnt, snr, dr, sigma_px) -> float:
     if var.size < 20:
         return 0.0
     return float(max(np.median(var) - sigma_px * sigma_px, 0.0))
+
+
+def _peak_values(P, oj, dr, s_px):
+    """|D| at each peak near samples ``oj`` (within 2 samples) of the profile ``P`` filtered
+    by a derivative of Gaussian of scale ``s_px``: the log-parabola's top through the three
+    samples about the largest."""
+    from scipy.ndimage import gaussian_filter1d
+
+    M, R = P.shape
+    D = np.abs(gaussian_filter1d(P.astype(np.float64), s_px / dr, axis=1, order=1) / dr)
+    rows = np.arange(M)[:, None]
+    j0 = np.clip(oj, 3, R - 4)
+    b = np.argmax(np.stack([D[rows, j0 + o] for o in (-2, -1, 0, 1, 2)]), axis=0) - 2
+    j = j0 + b
+    with np.errstate(divide="ignore", invalid="ignore"):
+        la, lb, lc = (np.log(D[rows, j + o] + 1e-30) for o in (-1, 0, 1))
+        den = la - 2.0 * lb + lc
+        top = np.where(den < 0, lb - np.clip((la - lc) ** 2 / (8.0 * den), -1.0, 0.0), lb)
+    return np.exp(top)
+
+
+def _edge_blur_var_isolated(P, oj, dr, r, pol, cnt, snr, plain_var: float,
+                            max_points: int = 3000) -> float:
+    """The image's edge blur variance s_b^2 (px^2) from the edges' response at two filter
+    scales, with the neighbouring edges' overlap in the model.
+
+    On rings a few px apart the filtered peaks overlap: neighbours of opposite polarity
+    narrow a peak, and the three-point peak width of :func:`_edge_blur_var` reads the blur
+    short -- 0.0, 0.19 and 0.82 px for a 0.85 px blur at 2.2, 2.7 and 4.3 px spacings, and
+    the curvature correction 4x small or none. A blurred step of contrast C filtered by a
+    derivative of Gaussian of scale s peaks at C / (sqrt(2 pi) S), S^2 = s^2 + s_b^2; with
+    its neighbours (a train of equal steps at the detected positions ``r``, their own
+    polarities ``pol``, two either side) the peak is C sum_i a_i exp(-dx_i^2 / 2 S^2) /
+    (sqrt(2 pi) S). The ratio of the peak values at the scales s1 = one sample and s2 =
+    max(1 px, the plain estimate) does not depend on C; matched over s_b in 0-4 px
+    (0.05 px steps, then 0.005 px about the best) for each strong peak (SNR >= 20, or >= 8
+    where fewer than 200 are; up to ``max_points``, evenly taken), the median of s_b^2 over
+    the peaks whose ratio the model meets within 2 %. On the constructed trains above:
+    0.84, 0.88 and 0.85 px (0.79 px at 1.8 px). NaN when fewer than 20 peaks (or a fifth
+    of them) qualify."""
+    M, Pm = r.shape
+    cols = np.arange(Pm)[None, :]
+    use = (cols < cnt[:, None]) & (snr >= 20.0)
+    if use.sum() < 200:
+        # a noisy photograph (6 grey levels on the SmartKC crop leave no edge at SNR 20):
+        # the edges at SNR >= 8, whose median is still close (without any, no correction)
+        use = (cols < cnt[:, None]) & (snr >= 8.0)
+    if use.sum() < 20:
+        return float("nan")
+    s1 = dr
+    s2 = max(1.0, math.sqrt(max(plain_var, 0.0)))
+    A1 = _peak_values(P, oj, dr, s1)
+    A2 = _peak_values(P, oj, dr, s2)
+    mi, pi = np.nonzero(use)
+    if mi.size > max_points:
+        take = np.linspace(0, mi.size - 1, max_points).astype(np.int64)
+        mi, pi = mi[take], pi[take]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        rho = A1[mi, pi] / A2[mi, pi]
+    dx = np.zeros((mi.size, 5))
+    a = np.zeros((mi.size, 5))
+    for q, o in enumerate((-2, -1, 0, 1, 2)):
+        pj = pi + o
+        inside = (pj >= 0) & (pj < cnt[mi])
+        pjc = np.clip(pj, 0, Pm - 1)
+        dx[:, q] = np.where(inside, r[mi, pjc] - r[mi, pi], 0.0)
+        a[:, q] = np.where(inside, pol[mi, pjc] * pol[mi, pi], 0.0)
+    def ratio(g):  # the model's ratio at blur g (array over the peaks, or a scalar)
+        S1, S2 = s1 * s1 + g * g, s2 * s2 + g * g
+        m1 = np.sum(a * np.exp(-0.5 * dx * dx / S1[:, None]), axis=1) / np.sqrt(S1)
+        m2 = np.sum(a * np.exp(-0.5 * dx * dx / S2[:, None]), axis=1) / np.sqrt(S2)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return np.where((m1 > 0) & (m2 > 0), m1 / m2, np.nan)
+
+    # coarse (0.05 px) then fine (0.005 px) about each peak's best
+    best = np.full(mi.size, np.nan)
+    bestd = np.full(mi.size, np.inf)
+    for g in np.arange(0.0, 4.001, 0.05):
+        with np.errstate(invalid="ignore"):
+            d = np.abs(ratio(np.full(mi.size, g)) - rho) / rho
+        better = np.isfinite(d) & (d < bestd)
+        best = np.where(better, g, best)
+        bestd = np.where(better, d, bestd)
+    g0 = np.nan_to_num(best, nan=0.0)
+    for off in np.arange(-0.05, 0.0501, 0.005):
+        g = np.maximum(g0 + off, 0.0)
+        with np.errstate(invalid="ignore"):
+            d = np.abs(ratio(g) - rho) / rho
+        better = np.isfinite(d) & (d < bestd)
+        best = np.where(better, g, best)
+        bestd = np.where(better, d, bestd)
+    best = best * best
+    est = best[bestd < 0.02]
+    if est.size < 20 or est.size < 0.2 * mi.size:
+        return float("nan")
+    return float(np.median(est))
 
 
 def curvature_bias_px(radius_px, blur_var_px2: float):
