@@ -42,6 +42,7 @@ def geometric_extras(eye, res, wavelength_nm, corr, field_deg, object_distance_m
     """Bounded figures for a geometric PSF: ``strehl`` of the geometric PSF convolved with
     the pupil's diffraction pattern (exact for an aberration-free eye, an approximation
     otherwise), its radial ``mtf`` and the wavefront's ``zernike_um``."""
+    from ...blas import single_blas_thread
     from ..airy import airy_image
     from . import fftpsf as F
     from .fftpsf import convolve_full
@@ -63,7 +64,8 @@ def geometric_extras(eye, res, wavelength_nm, corr, field_deg, object_distance_m
     wf = wavefront_at(eye, wavelength_nm=wavelength_nm, correction=corr, field_deg=field_deg,
                       object_distance_m=object_distance_m)
     zp = float(eye.pupil_mm if zernike_pupil_mm is None else zernike_pupil_mm)
-    zern, _ = _zernike(wf, 28, zp)
+    with single_blas_thread():  # a 28-term normal-equation fit: BLAS threads only wait
+        zern, _ = _zernike(wf, 28, zp)
     return {"optics": "geometric", "strehl": min(1.0, strehl),
             "strehl_definition": "peak of (geometric PSF convolved with the Airy pattern) / "
                                  "Airy peak, same bin (<= 1; an approximation)",
