@@ -13,21 +13,32 @@ a process that never imports numba reports 0 and pays nothing.
 
 :class:`Stopwatch` splits a timed region into compute and JIT:
 ``seconds = wall − jit_seconds``.
+
+:func:`compile_profile` gives, per compiled function, the thread CPU seconds its
+compilation took, exclusive of the compilations nested in it (callees typed on the way);
+with the environment variable ``VRR_COMPILE_PROFILE`` set to a file name the process writes
+that profile there as JSON when it exits (``vrr bench startup`` reads it for its first runs).
 """
 
 from __future__ import annotations
 
+import os
 import threading
 import time
 from collections.abc import Callable
 
 __all__ = ["install", "jit_seconds", "compilations", "on_compile", "mark", "since", "start_command",
-           "command_jit_seconds", "Stopwatch"]
+           "command_jit_seconds", "compile_profile", "Stopwatch", "PROFILE_ENV"]
+
+#: environment variable: write :func:`compile_profile` to this file (JSON) at exit
+PROFILE_ENV = "VRR_COMPILE_PROFILE"
 
 _lock = threading.Lock()
 _state = {"installed": False, "depth": 0, "t0": 0.0, "total": 0.0, "compiles": 0,
           "top_compiles": 0, "compile_depth": 0, "locked_calls": 0}
 _callbacks: list[Callable[[str], None]] = []
+_profile: dict[str, list[float]] = {}  # function -> [exclusive thread CPU s, compilations]
+_tls = threading.local()  # per thread: stack of [thread CPU at start, nested CPU]
 
 
 def jit_seconds() -> float:
@@ -99,6 +110,10 @@ def _make_listeners():
         def on_start(self, ev):
             _state["compiles"] += 1
             _state["compile_depth"] += 1
+            stack = getattr(_tls, "stack", None)
+            if stack is None:
+                stack = _tls.stack = []
+            stack.append([time.thread_time(), 0.0])
             if _state["compile_depth"] == 1:
                 _state["top_compiles"] += 1
                 name = _dispatcher_name(ev.data)
@@ -110,6 +125,17 @@ def _make_listeners():
 
         def on_end(self, ev):
             _state["compile_depth"] -= 1
+            stack = getattr(_tls, "stack", None)
+            if not stack:
+                return
+            t0, nested = stack.pop()
+            took = time.thread_time() - t0
+            if stack:
+                stack[-1][1] += took
+            with _lock:
+                rec = _profile.setdefault(_dispatcher_name(ev.data), [0.0, 0])
+                rec[0] += max(0.0, took - nested)
+                rec[1] += 1
 
     return event, LockListener(), CompileListener()
 
@@ -131,6 +157,30 @@ def install() -> None:
     event, lock_l, comp_l = _make_listeners()
     event.register("numba:compiler_lock", lock_l)
     event.register("numba:compile", comp_l)
+    path = os.environ.get(PROFILE_ENV)
+    if path:
+        import atexit
+
+        atexit.register(_write_profile, path)
+
+
+def compile_profile() -> dict[str, dict]:
+    """Per compiled function (``module.qualname``): ``cpu_s``, the thread CPU seconds of its
+    compilations exclusive of the nested ones, and ``compilations`` (signatures); most
+    expensive first. Empty until :func:`install` and a compilation."""
+    with _lock:
+        items = sorted(_profile.items(), key=lambda kv: -kv[1][0])
+    return {k: {"cpu_s": v[0], "compilations": v[1]} for k, v in items}
+
+
+def _write_profile(path: str) -> None:
+    import json
+
+    try:
+        with open(path, "w", encoding="utf-8") as fh:
+            json.dump(compile_profile(), fh)
+    except OSError:  # a profile that cannot be written must not fail the command
+        pass
 
 
 class Stopwatch:

@@ -41,3 +41,25 @@ def test_first_trace_is_judged_against_the_warm_one():
     table = markdown_table({"rows": rows}, fmt)
     assert table[2].endswith("cold ≤ 3.00 × warm: met |")
     assert table[3].endswith("cold ≤ 3.00 × warm: **missed** |")
+
+
+def test_compile_profile_lines_under_the_table():
+    """A first run that compiled gets one line naming where its compile CPU went; a command
+    that compiled nothing gets none."""
+    from vrr_clinic.bench.startup import compile_lines
+
+    rows = [{"key": "help", "command": "vrr --help", "target_s": None, "meets_target": None,
+             "cold": {"wall_s": 0.3, "cpu_s": 0.3}, "warm": {"wall_s": 0.3, "cpu_s": 0.3}},
+            {"key": "trace", "command": "vrr trace x", "target_s": None, "target_ratio": 3.0,
+             "meets_target": False, "cold_over_warm": 9.0,
+             "cold": {"wall_s": 9.0, "cpu_s": 9.0, "compile_cpu_s": 7.5,
+                      "compile_top": [["vrr_clinic.render.integrator._render_chunk", 2.5],
+                                      ["numba.np.arrayobj.ol_np_empty.<locals>.impl", 0.3]]},
+             "warm": {"wall_s": 1.0, "cpu_s": 1.0}}]
+    lines = compile_lines({"rows": rows}, fmt)
+    assert lines[0] == "" and len(lines) == 2
+    assert lines[1].startswith("* First `vrr trace x`: 7.50 s of compile CPU")
+    assert "`render.integrator._render_chunk` 2.50" in lines[1]
+    assert compile_lines({"rows": rows[:1]}, fmt) == []
+    table = markdown_table({"rows": rows}, fmt)
+    assert table[-1] == lines[1] and table[-2] == ""

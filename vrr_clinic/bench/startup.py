@@ -8,7 +8,9 @@ costs, compilation included. *Warm* re-runs the same command against the cache t
 filled (median of ``repeats`` runs). Wall time, CPU time of the child (user + system, all its
 threads) and, for commands that print JSON, the command's own ``seconds`` and ``jit_seconds``
 are recorded, together with how many numba functions and signatures the cold run wrote into
-the empty cache (what the command compiles).
+the empty cache (what the command compiles) and, from the cold run's own compile profile
+(:func:`vrr_clinic.jitclock.compile_profile`), the thread CPU its compilation took and the
+functions that took most of it.
 """
 
 from __future__ import annotations
@@ -26,7 +28,8 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-__all__ = ["StartupCase", "cases", "run_case", "run_startup", "TARGETS", "RATIO_TARGETS"]
+__all__ = ["StartupCase", "cases", "run_case", "run_startup", "markdown_table",
+           "compile_lines", "TARGETS", "RATIO_TARGETS"]
 
 #: Wall-time targets of a whole warm command, s (``None``: no target).
 TARGETS = {"eye_info": 0.8, "psf": 1.5, "refract": 2.0, "topo_uncertainty": 15.0,
@@ -102,10 +105,21 @@ def _child_cpu() -> float:
 
 
 def run_case(case: StartupCase, cache_dir: Path, work: Path, *, python: str | None = None,
-             env: dict | None = None, timeout_s: float = 1800.0) -> dict:
+             env: dict | None = None, timeout_s: float = 1800.0,
+             compile_profile: bool = False) -> dict:
     """Run one command once in a fresh process with ``NUMBA_CACHE_DIR=cache_dir``, in
-    ``work``; wall and CPU seconds, exit status, and the JSON's timing fields."""
+    ``work``; wall and CPU seconds, exit status, and the JSON's timing fields. With
+    ``compile_profile`` also ``compile_cpu_s`` (thread CPU of all its compilations) and
+    ``compile_top`` (the five most expensive functions: name, CPU s, exclusive of the
+    compilations nested in them)."""
+    from ..jitclock import PROFILE_ENV
+
     e = dict(os.environ if env is None else env)
+    e.pop(PROFILE_ENV, None)
+    prof = work / "compile-profile.json"
+    if compile_profile:
+        prof.unlink(missing_ok=True)
+        e[PROFILE_ENV] = str(prof)
     e["NUMBA_CACHE_DIR"] = str(cache_dir)
     e.setdefault("MPLBACKEND", "Agg")
     e.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
@@ -121,6 +135,14 @@ def run_case(case: StartupCase, cache_dir: Path, work: Path, *, python: str | No
     wall = time.perf_counter() - t0
     cpu = _child_cpu() - c0
     run = {"wall_s": wall, "cpu_s": cpu, "exit": p.returncode}
+    if compile_profile and prof.is_file():
+        try:
+            funcs = json.loads(prof.read_text(encoding="utf-8"))
+        except ValueError:
+            funcs = {}
+        if funcs:
+            run["compile_cpu_s"] = sum(float(v["cpu_s"]) for v in funcs.values())
+            run["compile_top"] = [[k, float(v["cpu_s"])] for k, v in list(funcs.items())[:5]]
     if p.returncode != 0:
         run["stderr"] = p.stderr.strip().splitlines()[-3:]
     if case.json and p.returncode == 0:
@@ -168,7 +190,7 @@ def run_startup(*, quick: bool = False, repeats: int = 3, only: list[str] | None
             if cold:
                 if log:
                     log(f"{case.label}: empty numba cache")
-                c = run_case(case, cache, work, python=python)
+                c = run_case(case, cache, work, python=python, compile_profile=True)
                 row["cold"] = c
                 row["compiled_functions"], row["compiled_signatures"] = _count_cache(cache)
             elif log:
@@ -232,4 +254,19 @@ def markdown_table(res: dict, fmt: Callable[[object], str]) -> list[str]:
             f"`{name}`", fmt(c.get("wall_s")), fmt(c.get("cpu_s")), comp, fmt(w["wall_s"]),
             fmt(w["cpu_s"]), fmt(w.get("jit_seconds")), fmt(r.get("cold_over_warm")), tgt])
             + " |")
-    return out
+    return out + compile_lines(res, fmt)
+
+
+def compile_lines(res: dict, fmt: Callable[[object], str]) -> list[str]:
+    """Below the table: for each first run that compiled, the thread CPU of its compilation
+    and the functions that took most of it (none if nothing was compiled)."""
+    out = []
+    for r in res["rows"]:
+        c = r.get("cold") or {}
+        top = c.get("compile_top")
+        if not top:
+            continue
+        names = ", ".join(f"`{n.removeprefix('vrr_clinic.')}` {fmt(t)}" for n, t in top)
+        out.append(f"* First `{r['command']}`: {fmt(c.get('compile_cpu_s'))} s of compile "
+                   f"CPU; most of it (s, exclusive of nested compilations): {names}.")
+    return [""] + out if out else []
