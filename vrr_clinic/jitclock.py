@@ -28,7 +28,7 @@ import time
 from collections.abc import Callable
 
 __all__ = ["install", "jit_seconds", "compilations", "on_compile", "mark", "since", "start_command",
-           "command_jit_seconds", "compile_profile", "Stopwatch", "PROFILE_ENV"]
+           "command_jit_seconds", "compile_profile", "waiting", "Stopwatch", "PROFILE_ENV"]
 
 #: environment variable: write :func:`compile_profile` to this file (JSON) at exit
 PROFILE_ENV = "VRR_COMPILE_PROFILE"
@@ -89,22 +89,42 @@ def on_compile(fn: Callable[[str], None]) -> Callable[[], None]:
     return remove
 
 
+def _enter() -> None:
+    with _lock:
+        if _state["depth"] == 0:
+            _state["t0"] = time.perf_counter()
+            _state["locked_calls"] += 1
+        _state["depth"] += 1
+
+
+def _exit() -> None:
+    with _lock:
+        _state["depth"] -= 1
+        if _state["depth"] == 0:
+            _state["total"] += time.perf_counter() - _state["t0"]
+
+
+class waiting:
+    """Context manager: the wall time inside counts as JIT time, for a process that waits
+    on another one compiling its kernels (:mod:`vrr_clinic.render.precompile`)."""
+
+    def __enter__(self) -> waiting:
+        _enter()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        _exit()
+
+
 def _make_listeners():
     from numba.core import event
 
     class LockListener(event.Listener):
         def on_start(self, ev):
-            with _lock:
-                if _state["depth"] == 0:
-                    _state["t0"] = time.perf_counter()
-                    _state["locked_calls"] += 1
-                _state["depth"] += 1
+            _enter()
 
         def on_end(self, ev):
-            with _lock:
-                _state["depth"] -= 1
-                if _state["depth"] == 0:
-                    _state["total"] += time.perf_counter() - _state["t0"]
+            _exit()
 
     class CompileListener(event.Listener):
         def on_start(self, ev):

@@ -119,6 +119,7 @@ def run_case(case: StartupCase, cache_dir: Path, work: Path, *, python: str | No
     prof = work / "compile-profile.json"
     if compile_profile:
         prof.unlink(missing_ok=True)
+        prof.with_name(prof.name + ".child").unlink(missing_ok=True)
         e[PROFILE_ENV] = str(prof)
     e["NUMBA_CACHE_DIR"] = str(cache_dir)
     e.setdefault("MPLBACKEND", "Agg")
@@ -136,10 +137,17 @@ def run_case(case: StartupCase, cache_dir: Path, work: Path, *, python: str | No
     cpu = _child_cpu() - c0
     run = {"wall_s": wall, "cpu_s": cpu, "exit": p.returncode}
     if compile_profile and prof.is_file():
-        try:
-            funcs = json.loads(prof.read_text(encoding="utf-8"))
-        except ValueError:
-            funcs = {}
+        funcs: dict = {}
+        # a command's helper processes write theirs beside it (``.child``): added in
+        for path in (prof, prof.with_name(prof.name + ".child")):
+            try:
+                part = json.loads(path.read_text(encoding="utf-8")) if path.is_file() else {}
+            except ValueError:
+                part = {}
+            for k, v in part.items():
+                rec = funcs.setdefault(k, {"cpu_s": 0.0})
+                rec["cpu_s"] += float(v["cpu_s"])
+        funcs = dict(sorted(funcs.items(), key=lambda kv: -kv[1]["cpu_s"]))
         if funcs:
             run["compile_cpu_s"] = sum(float(v["cpu_s"]) for v in funcs.values())
             run["compile_top"] = [[k, float(v["cpu_s"])] for k, v in list(funcs.items())[:5]]
@@ -162,6 +170,8 @@ def run_case(case: StartupCase, cache_dir: Path, work: Path, *, python: str | No
         for k in ("rays_per_s", "rays_per_s_compute"):
             if isinstance(js.get(k), (int, float)):
                 run[k] = float(js[k])
+        if js.get("render_kernel_compiled_by_helper") is True:
+            run["helper_process"] = True
     return run
 
 
@@ -267,6 +277,8 @@ def compile_lines(res: dict, fmt: Callable[[object], str]) -> list[str]:
         if not top:
             continue
         names = ", ".join(f"`{n.removeprefix('vrr_clinic.')}` {fmt(t)}" for n, t in top)
+        helper = (" (the render kernel compiled by a second process beside it, counted in)"
+                  if c.get("helper_process") else "")
         out.append(f"* First `{r['command']}`: {fmt(c.get('compile_cpu_s'))} s of compile "
-                   f"CPU; most of it (s, exclusive of nested compilations): {names}.")
+                   f"CPU{helper}; most of it (s, exclusive of nested compilations): {names}.")
     return [""] + out if out else []

@@ -66,9 +66,15 @@ def trace(
         if not eye_file.is_file():
             raise UserError(f"eye file not found: {eye_file}")
         spec = "eye"
-    cam = make_camera(spec, eye_file=str(eye_file) if eye_file else None, focus_m=focus_m,
-                      pupil_mm=pupil, aperture_mm=aperture_mm, wavelength_nm=wavelength,
-                      correction=corr)
+    cam_args = {"spec": spec, "eye_file": str(eye_file) if eye_file else None,
+                "focus_m": focus_m, "pupil_mm": pupil, "aperture_mm": aperture_mm,
+                "wavelength_nm": wavelength}
+    helper = False
+    if corr is None:  # a first run: the render kernel compiles beside the focusing
+        from . import precompile
+
+        helper = precompile.start(cam_args, str(scene))
+    cam = make_camera(cam_args.pop("spec"), correction=corr, **cam_args)
     check_film(cam.is_eye, width, height, fov_deg)
     console.print(f"[dim]tracing {width}x{height} @ {spp} spp through {cam.name} "
                   f"({sc.accel}, {sc.n_primitives} primitives)[/dim]")
@@ -82,7 +88,9 @@ def trace(
     write_exr(out, res["image"], attrs)
     png = out.with_suffix(".png")
     write_png(png, preview_8bit(res["image"]))
-    emit(_trace_summary(cam, res, out, png), as_json, "vrr trace")
+    summary = _trace_summary(cam, res, out, png)
+    summary["render_kernel_compiled_by_helper"] = helper
+    emit(summary, as_json, "vrr trace")
 
 
 def _check_trace_options(mosaic, spp, adaptive, pupil, wavelength, out: Path) -> None:

@@ -227,6 +227,9 @@ def _render_kernel(pixels, sampling, optics, film, pupil, scene, acc):
     struct-of-arrays buffers, traced backward through the optics by the core (the core's
     surface-outer block kernel for its quadric runs, see :func:`optics_path.trace_chunk`),
     then shaded. A chunk writes only its own pixels' accumulators."""
+    from . import precompile
+
+    precompile.wait()  # a first run's kernel compiled beside the focusing: now in the cache
     nsamp = int(sampling[0])
     chunk = max(1, CHUNK_RAYS // nsamp)
     nch = (pixels[0].shape[0] + chunk - 1) // chunk
