@@ -214,6 +214,11 @@ def _render_chunks(first, stop, step, pixels, sampling, optics, film, pupil, sce
         _render_chunk(p0, p1, pixels, chunk_sampling, optics, film, pupil, scene, acc)
 
 
+#: callables run (once each) before the render kernel next runs
+#: (:func:`vrr_clinic.render.precompile.start` puts its wait here)
+BEFORE_KERNEL: list = []
+
+
 def _render_kernel(pixels, sampling, optics, film, pupil, scene, acc):
     """Trace ``nsamp`` camera rays for each pixel / receptor box of ``pixels`` = (centers,
     halfs, global ids), accumulating into ``acc`` irradiance sums, squared sums, counts,
@@ -227,9 +232,8 @@ def _render_kernel(pixels, sampling, optics, film, pupil, scene, acc):
     struct-of-arrays buffers, traced backward through the optics by the core (the core's
     surface-outer block kernel for its quadric runs, see :func:`optics_path.trace_chunk`),
     then shaded. A chunk writes only its own pixels' accumulators."""
-    from . import precompile
-
-    precompile.wait()  # a first run's kernel compiled beside the focusing: now in the cache
+    while BEFORE_KERNEL:  # e.g. wait for a first run's kernel compiled by a second process
+        BEFORE_KERNEL.pop()()
     nsamp = int(sampling[0])
     chunk = max(1, CHUNK_RAYS // nsamp)
     nch = (pixels[0].shape[0] + chunk - 1) // chunk

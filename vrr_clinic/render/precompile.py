@@ -6,9 +6,10 @@ kernel (:func:`vrr_clinic.render.integrator._render_chunks`, the largest: about 
 compilation). The render kernel's argument types do not depend on the focus, so
 :func:`start` hands its compilation to a child process (the same camera built without
 focusing, the same scene) that writes it into the shared numba cache, while this process
-compiles the other two; :func:`wait` (called just before the render kernel runs) waits for
-the child, and the kernel then loads from the cache. With a core to spare that takes the
-focusing's and the bounds' compilation off the critical path; when the kernel is cached
+compiles the other two; :func:`wait` (run just before the render kernel, from
+:data:`vrr_clinic.render.integrator.BEFORE_KERNEL`) waits for the child, and the kernel
+then loads from the cache. With a core to spare that takes the focusing's and the bounds'
+compilation off the critical path; when the kernel is cached
 already (every run but the first) or the machine is busy, no child is started and the
 kernels compile in this process as before. Results do not depend on which process compiled
 the kernel (the same code, the same machine code in the cache).
@@ -94,6 +95,9 @@ def start(camera_args: dict, scene_path: str) -> bool:
         atexit.register(_stop_pending)
         _pending_cleanup.append(True)
     _pending.append(proc)
+    from .integrator import BEFORE_KERNEL
+
+    BEFORE_KERNEL.append(wait)
     return True
 
 
