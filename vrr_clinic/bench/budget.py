@@ -59,6 +59,9 @@ class Budget:
     robust_variants: tuple[str, ...] | None = ("zoom 0.8", "zoom 1.25", "zoom 1.6",
                                                "rescale 1.6", "crop off-centre", "gamma 1.6",
                                                "blur 2 px", "jpeg 40")
+    # synthetic exams at working distances off the nominal: eye shifts (mm), image width (px)
+    distance_shifts_mm: tuple[float, ...] = (-10.0, 0.0, 10.0)
+    distance_size_px: int = 1500
 
 
 QUICK = Budget(
@@ -100,6 +103,7 @@ FULL = Budget(
                     "rotate +10", "rotate -10", "crop off-centre", "gamma 0.6", "gamma 1.6",
                     "blur 1 px", "blur 2 px", "blur 3 px", "jpeg 40", "noise 6"),
     robust_variants=None,
+    distance_shifts_mm=(-10.0, -5.0, 0.0, 5.0, 10.0),
 )
 
 #: seconds, not minutes: for the test of the report machinery
@@ -120,6 +124,7 @@ TINY = Budget(
     bvh_big_spheres=64, skip_repeats=1,
     photo_variants=("rotate 90",),
     robust_variants=("rotate 90",),
+    distance_shifts_mm=(5.0,),
 )
 
 BUDGETS = {"tiny": TINY, "quick": QUICK, "full": FULL}

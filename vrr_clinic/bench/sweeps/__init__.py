@@ -32,6 +32,7 @@ from .optics import (
     stage_wave_search,
 )
 from .render import stage_render
+from .topography import stage_distance as stage_distance
 from .topography import (
     stage_photo,
     stage_reconstruct,
@@ -58,6 +59,7 @@ STAGES: dict[str, Callable] = {
     "rings": stage_rings,
     "photo": stage_photo,
     "robustness": stage_robustness,
+    "distance": stage_distance,
     "reconstruct": stage_reconstruct,
     "uncertainty": stage_uncertainty,
     "convolve": stage_convolve,

@@ -184,6 +184,56 @@ def stage_robustness(b, ctx) -> dict:
         tables_md=tables)
 
 
+def stage_distance(b, ctx) -> dict:
+    """Synthetic exams rendered with the eye off the nominal working distance (the normal and
+    toric sample corneas, SmartKC device): per shift, the seconds per analysis and the larger
+    Sim-K error against the rendered surface; the table gives the estimated distance too."""
+    from vrr_clinic.bench.topography.robustness import (
+        MAX_DISTANCE_ERROR_MM,
+        MAX_SIMK_ERROR_D,
+        synthetic_distances,
+    )
+
+    ctx.tick("distance: synthetic exams")
+    t0 = time.perf_counter()
+    rows = synthetic_distances(shifts_mm=tuple(b.distance_shifts_mm), size_px=b.distance_size_px)
+    total = time.perf_counter() - t0
+    per = total / max(len(rows), 1)
+    pts = []
+    for sh in b.distance_shifts_mm:
+        rs = [r for r in rows if r["eye_shift_mm"] == sh]
+        pts.append(point(f"shift {sh:+g} mm", {"eye_shift_mm": sh}, per,
+                         max(r["simk_error_D"] for r in rs), default=(sh == 0.0),
+                         distance_error_mm=max(abs(r["distance_error_mm"]) for r in rs),
+                         passed=f"{sum(r['pass'] for r in rs)} / {len(rs)}"))
+    lines = ["| cornea | eye shift (mm) | estimated (mm) | distance error (mm) | K1 / K2 (D) | "
+             "true K1 / K2 (D) | Sim-K error (D) | pass |",
+             "|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['surface']} | {r['eye_shift_mm']:+g} | {r['estimated_shift_mm']:+.2f} "
+                     f"| {r['distance_error_mm']:+.3f} | {r['k1_D']:.2f} / {r['k2_D']:.2f} | "
+                     f"{r['true_k1_D']:.2f} / {r['true_k2_D']:.2f} | {r['simk_error_D']:.3f} | "
+                     f"{'yes' if r['pass'] else 'no'} |")
+    npass = sum(r["pass"] for r in rows)
+    lines.append(f"\n{npass} of {len(rows)} exams pass.")
+    return section(
+        "distance", "Synthetic exams off the nominal working distance",
+        knob="the eye's shift from the nominal working distance (mm)",
+        error_name="larger Sim-K error (D) of the normal and toric corneas",
+        reference="Sim-K of the rendered surface itself, in the same zone",
+        points=pts, warmup_s=0.0,
+        peer=no_peer("no other Placido pipeline renders or reads these exams here"),
+        notes=[f"Rendered by the package's own forward model (necessary, not sufficient: the "
+               f"real-photograph robustness table is the judge) at {b.distance_size_px} px wide, "
+               f"noise 2 DN, blur 0.8 px; the seconds are per exam, rendering included. An exam "
+               f"passes with the distance within {MAX_DISTANCE_ERROR_MM} mm and both Sim-K "
+               f"within {MAX_SIMK_ERROR_D} D.",
+               "Shifts: " + ", ".join(f"{s:+g}" for s in b.distance_shifts_mm) + " mm"
+               + (" (a reduced set; `vrr bench all` runs -10 to +10 in 5 mm steps)"
+                  if b.name != "full" else "") + "."],
+        tables_md=["\n".join(lines)])
+
+
 # --------------------------------------------------------------------------- reconstruction
 def stage_reconstruct(b, ctx) -> dict:
     """B-spline reconstruction at several knot refinements and arc-step (the peer) on the same
