@@ -371,7 +371,7 @@ def _startup_md(sec: dict) -> list[str]:
            "*compiled*: numba functions / signatures the cold run wrote into the empty cache. "
            f"Load average before {', '.join(fmt(v) for v in r['load_average_before'])}, after "
            f"{', '.join(fmt(v) for v in r['load_average_after'])}.", ""]
-    return out + markdown_table(r, fmt) + [""]
+    return out + markdown_table(r, fmt) + [""] + [f"* {n}" for n in sec.get("notes", [])]
 
 
 def _section_md(sec: dict, n: int) -> list[str]:

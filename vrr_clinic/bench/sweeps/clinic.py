@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import time
 
 import numpy as np
@@ -106,5 +107,10 @@ def stage_startup(b, ctx) -> dict:
 
     res = run_startup(quick=b.name != "full", repeats=1 if b.name == "tiny" else 3,
                       only=STARTUP_CASES.get(b.name), log=ctx.tick)
+    notes = []
+    if os.environ.get("PYTHONDONTWRITEBYTECODE"):
+        notes.append("This environment sets PYTHONDONTWRITEBYTECODE: the package's modules "
+                     "have no byte-code cache and are compiled from source in every process "
+                     "(about 0.1 s of each command); an installed wheel has its byte code.")
     return {"key": "startup", "title": "Start-up (whole commands, fresh processes)",
-            "startup": res, "points": [], "notes": []}
+            "startup": res, "points": [], "notes": notes}
