@@ -216,6 +216,7 @@ class Stopwatch:
         self._end: tuple[float, float] | None = None
 
     def stop(self) -> Stopwatch:
+        """Freeze the region's times at now; returns the stopwatch."""
         self._end = (time.perf_counter(), jit_seconds())
         return self
 
@@ -224,13 +225,16 @@ class Stopwatch:
 
     @property
     def wall_seconds(self) -> float:
+        """Wall time of the region (s), compilation included."""
         return self._now()[0] - self._t0
 
     @property
     def jit_seconds(self) -> float:
+        """Time numba spent compiling or loading cached kernels in the region (s)."""
         return self._now()[1] - self._j0
 
     @property
     def seconds(self) -> float:
+        """The compute alone (s): wall time minus the JIT time, never negative."""
         t, j = self._now()
         return max(0.0, (t - self._t0) - (j - self._j0))
