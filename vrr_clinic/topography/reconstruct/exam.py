@@ -77,6 +77,10 @@ INDEPENDENT_PER_RING = 36
 #: the radius (scale-free: a zoomed photograph weighs its rings alike)
 RING_RADIUS_FLOOR_SPACING = 0.015
 RING_RADIUS_FLOOR_REL = 0.002
+#: a meridian's last band, where its pattern ends early, counts as cut short (its outer
+#: point the boundary that ends the pattern, not a mire) when narrower than this times the
+#: same parity's band one further in (:func:`pattern_end_mask`)
+END_BAND_NARROWER = 0.85
 
 
 def feature_edges(det, device) -> EdgeData:
@@ -84,8 +88,9 @@ def feature_edges(det, device) -> EdgeData:
     the detected edges themselves (``features = "edges"``), or for ``"band_centres"`` the
     mid-point of the two edges bounding each band on each meridian where both were found
     (1-sigma: half the quadrature sum of theirs); features before the device's
-    ``first_feature`` are left out."""
-    f = det.found.copy()
+    ``first_feature`` are left out, and so is the outermost point of a meridian whose ring
+    pattern ends early on a band cut short (:func:`pattern_end_mask`)."""
+    f = det.found & ~pattern_end_mask(det.radius_px)
     if device.features == "edges":
         f[: device.first_feature] = False
         k = np.nonzero(f)[0]
@@ -97,6 +102,40 @@ def feature_edges(det, device) -> EdgeData:
     s = 0.5 * np.sqrt(det.sigma_px[:-1] ** 2 + det.sigma_px[1:] ** 2)
     k = np.nonzero(both)[0]
     return EdgeData(x[both], y[both], k, s[both])
+
+
+def pattern_end_mask(radius_px: np.ndarray) -> np.ndarray:
+    """The points that end a meridian's ring pattern early on a truncated band: (edges,
+    meridians) bool, from the detection's ``radius_px`` (NaN where not found).
+
+    Where the rings stop before the device's last edge, something ends them -- the cornea's
+    rim (an eye near the cone reflects its outer mires beyond it), a lid, a lash -- and the
+    boundary is an edge of its own. With the polarity the next mire would have it is
+    numbered as that mire, and the band it closes is cut short: on a synthetic exam 10 mm
+    nearer than nominal the rendered cornea's rim was taken for edge 21 all around a normal
+    cornea and, on a toric one, for edge 21 or 22 in the flat meridian's sectors, closing
+    bands 15-40 % narrower than the same meridian's band of that parity one further in,
+    whose "centres" moved the eye's distance by 0.06 mm (0.16 D). So the outermost point of
+    a meridian that ends early is flagged when its band is narrower than
+    :data:`END_BAND_NARROWER` times that band (the bright and dark bands alternate in width:
+    the comparison is with the same parity). A full last band (a lid that covers the next
+    mire cleanly) is kept: on the SmartKC photographs the early ends' bands scatter by
+    +-15 % like the others', and dropping every early end moved their Sim-K by 0.1 D and let
+    a misnumbered, blurred photograph through the reconstruction's gate."""
+    R = np.asarray(radius_px, float)
+    f = np.isfinite(R)
+    K = f.shape[0]
+    out = np.zeros_like(f)
+    last = K - 1 - np.argmax(f[::-1], axis=0)
+    cut = f.any(axis=0) & (last < K - 1) & (last >= 3)
+    m = np.nonzero(cut)[0]
+    k = last[cut]
+    band = R[k, m] - R[k - 1, m]  # the band the last point closes
+    ref = R[k - 2, m] - R[k - 3, m]  # the same parity's band one further in
+    with np.errstate(invalid="ignore"):
+        narrow = band < END_BAND_NARROWER * ref  # (False where either is missing)
+    out[k[narrow], m[narrow]] = True
+    return out
 
 
 @dataclass
