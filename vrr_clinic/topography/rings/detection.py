@@ -278,6 +278,16 @@ def detect_rings(image, device: Device | str | None = None, n_meridians: int = 2
         sg = 1.0
     det = _detect_from(gray, sat, cw, angles, dr_px, sg, noise, K, polk, spacing,
                        reach, refine=center_px is None)
+    if center_px is None and _off_hole(det[2], det[0], det[1], angles):
+        # numbered about a point off the central hole's centre (a blurred photograph whose
+        # inner mires merge: the innermost edge about a wrong origin pulls the centre
+        # further off): start again from the dark hole's own centroid
+        hc = _hole_centroid(gray, cw, spacing)
+        if hc is not None:
+            det_h = _detect_from(gray, sat, hc, angles, dr_px, sg, noise, K, polk, spacing,
+                                 reach, refine=True)
+            if not _off_hole(det_h[2], det_h[0], det_h[1], angles):
+                det = det_h
     if sigma_px is None:
         # a blurred (zoomed, defocused) image: the edge filter follows the image's own edge
         # blur, measured from the first pass's peak widths
@@ -326,7 +336,45 @@ def detect_rings(image, device: Device | str | None = None, n_meridians: int = 2
     if found.sum() < MIN_POINTS:
         out.extra["refusal"] = (f"only {int(found.sum())} ring-edge points found; not a usable "
                                 "Placido image")
+    else:
+        gap = unmeasured_sector_deg(Rk)
+        if gap > MAX_UNMEASURED_SECTOR_DEG:
+            out.extra["refusal"] = (
+                f"the middle rings are lost over {gap:.0f} degrees of meridians (at most "
+                f"{MAX_UNMEASURED_SECTOR_DEG:.0f}; blurred or merged mires?): the Sim-K zone "
+                "is not measured there; not a usable topography")
     return out
+
+
+#: widest sector (degrees) of meridians allowed without the middle ring edges; the SmartKC
+#: strut hides 11-13 degrees of them on the real photographs
+MAX_UNMEASURED_SECTOR_DEG = 60.0
+
+#: the middle ring edges (0-based, the Sim-K zone and around it) and how many of them a
+#: meridian needs to count as measured
+_MIDDLE_EDGES = (4, 16)
+_MIDDLE_NEED = 3
+
+
+def unmeasured_sector_deg(radius_px: np.ndarray) -> float:
+    """Widest run of consecutive meridians (degrees, circularly) on which fewer than 3 of
+    edges 4-15 (the rings about the 3 mm Sim-K zone) are numbered. Where the inner mires merge
+    (a strongly blurred photograph) such a sector keeps only the hole's edges, and a surface
+    there would be extrapolated across it; 0 when every meridian is measured."""
+    lo, hi = _MIDDLE_EDGES
+    R = np.asarray(radius_px)
+    M = R.shape[1]
+    ok = np.isfinite(R[lo:hi]).sum(axis=0) >= _MIDDLE_NEED
+    if ok.all():
+        return 0.0
+    if not ok.any():
+        return 360.0
+    miss = np.roll(~ok, -int(np.argmax(ok)))  # starts on a measured meridian
+    best = run = 0
+    for v in miss:
+        run = run + 1 if v else 0
+        best = max(best, run)
+    return best * 360.0 / M
 
 
 #: fewer numbered ring-edge points than this: no usable rings
@@ -355,6 +403,51 @@ def _ring_center(Rk, cx, cy, angles) -> tuple[float, float] | None:
     return newc
 
 
+def _off_hole(Rk, cx, cy, angles) -> bool:
+    """Whether the centre of the circle through the innermost edge (the central hole's
+    rim) is off the meridians' origin by more than max(1 px, a quarter of its radius):
+    then the rings were not numbered about the reflex."""
+    ok0 = np.isfinite(Rk[0])
+    if ok0.sum() < max(8, angles.size // 4):
+        return False
+    fx, fy, fr = _fit_circle(cx + Rk[0, ok0] * np.cos(angles[ok0]),
+                             cy - Rk[0, ok0] * np.sin(angles[ok0]))
+    if not np.isfinite(fx):
+        return False
+    return math.hypot(fx - cx, fy - cy) > max(1.0, 0.25 * fr)
+
+
+def _hole_centroid(gray, c, spacing_px: float) -> tuple[float, float] | None:
+    """Centroid of the dark central hole nearest ``c``: the image smoothed at half the ring
+    spacing, its darkest point within 3 spacings of ``c``, and the connected region around
+    it darker than halfway to the median of the window; None if that region is not a
+    compact blob (larger than the window's inner half)."""
+    import cv2
+
+    H, W = gray.shape
+    w = int(math.ceil(6 * spacing_px)) + 4
+    x0, y0 = max(0, int(c[0]) - w), max(0, int(c[1]) - w)
+    x1, y1 = min(W, int(c[0]) + w + 1), min(H, int(c[1]) + w + 1)
+    win = np.ascontiguousarray(gray[y0:y1, x0:x1], np.float32)
+    if min(win.shape) < 8:
+        return None
+    sm = cv2.GaussianBlur(win, (0, 0), max(1.0, 0.5 * spacing_px))
+    yy, xx = np.mgrid[0:sm.shape[0], 0:sm.shape[1]]
+    near = np.hypot(xx + x0 - c[0], yy + y0 - c[1]) <= 3 * spacing_px
+    if not near.any():
+        return None
+    i = int(np.argmin(np.where(near, sm, np.inf)))
+    my, mx = divmod(i, sm.shape[1])
+    thr = 0.5 * (float(sm[my, mx]) + float(np.median(sm)))
+    n, lab = cv2.connectedComponents((sm < thr).astype(np.uint8), connectivity=8)
+    blob = lab == lab[my, mx]
+    if blob.sum() > 0.25 * blob.size or blob[0].any() or blob[-1].any() \
+            or blob[:, 0].any() or blob[:, -1].any():
+        return None
+    wgt = (thr - sm) * blob
+    return (float((wgt * xx).sum() / wgt.sum()) + x0, float((wgt * yy).sum() / wgt.sum()) + y0)
+
+
 def _detect_from(gray, sat, c, angles, dr_px, sg, noise, K, polk, spacing_exp, r_max_px,
                  refine: bool, n_iter: int = 6):
     """Polar sampling, edges, numbering and rejection around ``c``; with ``refine`` the
@@ -366,6 +459,7 @@ def _detect_from(gray, sat, c, angles, dr_px, sg, noise, K, polk, spacing_exp, r
     n_meridians = angles.size
     r_min = 2.0
     det = None
+    off_hole = False
     for it in range(n_iter):
         cx, cy = float(c[0]), float(c[1])
         rmax = r_max_px or max(math.hypot(max(cx, W - cx), max(cy, H - cy)), 8.0)
@@ -379,7 +473,8 @@ def _detect_from(gray, sat, c, angles, dr_px, sg, noise, K, polk, spacing_exp, r
         Rk = _reject_disturbed_bands(P, valid, r_min, dr_px, Rk, polk, sg, n_meridians)
         Sk = np.where(np.isfinite(Rk), Sk, np.nan)
         cur = (cx, cy, Rk, Sk, Qk, res, blur_var, cand)
-        if det is not None and np.isfinite(Rk).sum() < 0.95 * np.isfinite(det[2]).sum():
+        if (det is not None and not off_hole
+                and np.isfinite(Rk).sum() < 0.95 * np.isfinite(det[2]).sum()):
             break  # the move made the detection worse: keep the previous one
         det = cur
         if not refine or it == n_iter - 1:
@@ -387,8 +482,17 @@ def _detect_from(gray, sat, c, angles, dr_px, sg, noise, K, polk, spacing_exp, r
         newc = _ring_center(Rk, cx, cy, angles)
         if newc is None:
             break
-        if math.hypot(newc[0] - cx, newc[1] - cy) < 0.05:
+        move = math.hypot(newc[0] - cx, newc[1] - cy)
+        if move < 0.05:
             break
+        # numbered about an origin a quarter of the central hole's radius or more off the
+        # hole's own centre (the innermost edge's circle), the rings are not the pattern's
+        # circles about the reflex: a blurred photograph numbered so can count more points
+        # (a whole sector one ring off) than about the right centre, so the count does not
+        # judge that move
+        ok0 = np.isfinite(Rk[0])
+        hole = float(np.median(Rk[0, ok0])) if ok0.any() else 0.0
+        off_hole = move > max(1.0, 0.25 * hole)
         c = newc
     return det
 

@@ -1,0 +1,103 @@
+"""The ring centre of a blurred photograph and the refusal of a sector that lost its middle
+rings: against constructed geometry (a dark disc, rings numbered about a known offset
+origin) and the real keratoconic SmartKC photograph of the sample patient, blurred.
+
+The photograph: ``patients/smartkc-keratoconus/placido.jpg`` (kc_eye_1 cropped; "SmartKC:
+A Smartphone-based Corneal Topographer for Keratoconus Detection", Gairola et al., 2021,
+CC BY 4.0). Reference: the same photograph unblurred (its reflex, its Sim-K).
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from vrr_clinic.errors import UserError
+from vrr_clinic.topography.pipeline import analyze_image
+from vrr_clinic.topography.rings.detection import (
+    MAX_UNMEASURED_SECTOR_DEG,
+    _hole_centroid,
+    _off_hole,
+    detect_rings,
+    load_image,
+    unmeasured_sector_deg,
+)
+from vrr_clinic.topography.validation.variants import make_variant
+
+KC = Path(__file__).resolve().parents[3] / "patients" / "smartkc-keratoconus" / "placido.jpg"
+
+
+def test_hole_centroid_of_a_dark_disc():
+    """A dark disc (radius 9 px) at a non-integer centre in a bright field, searched from a
+    point 7 px away: its centroid within 0.1 px."""
+    yy, xx = np.mgrid[0:200, 0:200].astype(float)
+    cx, cy = 101.3, 97.6
+    img = np.where(np.hypot(xx - cx, yy - cy) < 9.0, 0.1, 0.8).astype(np.float32)
+    c = _hole_centroid(img, (cx - 7.0, cy + 1.0), 6.0)
+    assert c is not None
+    assert math.hypot(c[0] - cx, c[1] - cy) < 0.1
+
+
+def test_off_hole_detects_a_decentred_origin():
+    """A circle of radius 10 px seen from its centre is not off; from 1.5 px off neither
+    (a quarter of the radius is 2.5 px); from 4 px off it is."""
+    M = 256
+    a = np.arange(M) * 2 * np.pi / M
+    for off, expect in [(0.0, False), (1.5, False), (4.0, True)]:
+        ox, oy = 50.0 + off, 50.0  # the origin; the circle is about (50, 50)
+        # the radius from the origin along each meridian to the circle (x right, y up)
+        dx, dy = np.cos(a), -np.sin(a)
+        b = (ox - 50.0) * dx + (oy - 50.0) * dy
+        cc = (ox - 50.0) ** 2 + (oy - 50.0) ** 2 - 100.0
+        r = -b + np.sqrt(b * b - cc)
+        R = np.full((4, M), np.nan)
+        R[0] = r
+        assert _off_hole(R, ox, oy, a) is expect
+
+
+def test_unmeasured_sector_closed_form():
+    """Meridians without 3 of the middle edges: the widest circular run, in degrees."""
+    M = 64
+    R = np.tile(np.arange(26, dtype=float)[:, None] * 5 + 10, (1, M))
+    assert unmeasured_sector_deg(R) == 0.0
+    R2 = R.copy()
+    R2[4:16, 60:64] = np.nan  # wraps around meridian 0
+    R2[4:16, 0:4] = np.nan
+    R2[4:14, 20:22] = np.nan  # 2 of 12 kept: still unmeasured
+    assert unmeasured_sector_deg(R2) == pytest.approx(8 * 360 / 64)
+    R3 = R.copy()
+    R3[4:16] = np.nan
+    assert unmeasured_sector_deg(R3) == 360.0
+
+
+@pytest.fixture(scope="module")
+def kc():
+    return load_image(KC)
+
+
+def test_blurred_keratoconic_photograph_is_centred_and_refused(kc):
+    """Blurred by 3 px, the inner mires merge: the rings are numbered about the reflex of
+    the unblurred photograph (within 1 px; before, 4.7 px off, a sector one ring off and
+    K1 4.2 D flat accepted), and the sector that kept only the hole's edges (about 130
+    degrees) is refused in one line instead of read from an extrapolated surface."""
+    ref = detect_rings(kc, "smartkc")
+    assert ref.refusal is None
+    assert unmeasured_sector_deg(ref.radius_px) < 20.0  # the strut's wedge
+    det = detect_rings(make_variant(kc, "blur 3 px"), "smartkc")
+    assert math.hypot(det.center_px[0] - ref.reflex_px[0],
+                      det.center_px[1] - ref.reflex_px[1]) < 1.0
+    assert unmeasured_sector_deg(det.radius_px) > MAX_UNMEASURED_SECTOR_DEG
+    with pytest.raises(UserError, match="middle rings are lost"):
+        analyze_image(make_variant(kc, "blur 3 px"), "smartkc")
+
+
+def test_blur_2px_still_read(kc):
+    """Blurred by 2 px the same photograph is read (no refusal, every meridian measured
+    but the strut) and its Sim-K stays within 0.25 D of the unblurred one's."""
+    k0 = analyze_image(kc, "smartkc").to_json()["simk"]
+    k2 = analyze_image(make_variant(kc, "blur 2 px"), "smartkc").to_json()["simk"]
+    assert abs(k2["k1_D"] - k0["k1_D"]) < 0.25
+    assert abs(k2["k2_D"] - k0["k2_D"]) < 0.25
