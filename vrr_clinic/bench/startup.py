@@ -116,6 +116,9 @@ def run_case(case: StartupCase, cache_dir: Path, work: Path, *, python: str | No
 
     e = dict(os.environ if env is None else env)
     e.pop(PROFILE_ENV, None)
+    # Python's byte-code cache, as an installed wheel has it (an environment that suppresses
+    # it makes every command compile the package's modules from source: about 0.1-0.25 s)
+    e.pop("PYTHONDONTWRITEBYTECODE", None)
     prof = work / "compile-profile.json"
     if compile_profile:
         prof.unlink(missing_ok=True)

@@ -107,10 +107,10 @@ def stage_startup(b, ctx) -> dict:
 
     res = run_startup(quick=b.name != "full", repeats=1 if b.name == "tiny" else 3,
                       only=STARTUP_CASES.get(b.name), log=ctx.tick)
-    notes = []
-    if os.environ.get("PYTHONDONTWRITEBYTECODE"):
-        notes.append("This environment sets PYTHONDONTWRITEBYTECODE: the package's modules "
-                     "have no byte-code cache and are compiled from source in every process "
-                     "(about 0.1 s of each command); an installed wheel has its byte code.")
+    notes = ["The commands run with Python's byte-code cache, as an installed wheel has it"
+             + (" (this environment sets PYTHONDONTWRITEBYTECODE, which the benchmark lifts "
+                "for its commands: without the cache every command compiles the package's "
+                "modules from source, about 0.1-0.25 s more)"
+                if os.environ.get("PYTHONDONTWRITEBYTECODE") else "") + "."]
     return {"key": "startup", "title": "Start-up (whole commands, fresh processes)",
             "startup": res, "points": [], "notes": notes}
