@@ -70,7 +70,8 @@ def trace(
                 "focus_m": focus_m, "pupil_mm": pupil, "aperture_mm": aperture_mm,
                 "wavelength_nm": wavelength}
     helper = False
-    if corr is None:  # a first run: the render kernel compiles beside the focusing
+    if corr is None:  # (the child rebuilds the camera from these arguments, no lens)
+        # on a first run the render kernel compiles in a second process beside the focusing
         from . import precompile
 
         helper = precompile.start(cam_args, str(scene))
