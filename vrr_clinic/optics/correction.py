@@ -17,7 +17,8 @@ import numpy as np
 from .surfaces import IdealLens
 from .system import Interface
 
-__all__ = ["SpheroCyl", "Correction", "parse_correction", "vertex_transfer_D"]
+__all__ = ["SpheroCyl", "Correction", "parse_correction", "correction_from_text",
+           "vertex_transfer_D"]
 
 
 @dataclass(frozen=True)
@@ -169,3 +170,18 @@ class Correction:
         power matrix."""
         p = self.rx.power_matrix_D()
         return Interface(IdealLens(p[0, 0], p[0, 1], p[1, 1]), name=f"{self.kind} lens")
+
+
+def correction_from_text(text: str | None, vertex_mm: float = 12.0,
+                         kind: str = "spectacle") -> Correction | None:
+    """The lens a user wrote (a command's ``--rx``, a ``correction=`` argument), or None when
+    none was given; a prescription that cannot be read raises
+    :class:`~vrr_clinic.errors.UserError` with :func:`parse_correction`'s one-line message."""
+    if not text:
+        return None
+    from ..errors import UserError
+
+    try:
+        return Correction(parse_correction(text), vertex_mm, kind)
+    except ValueError as exc:
+        raise UserError(str(exc)) from None

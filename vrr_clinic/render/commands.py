@@ -111,15 +111,9 @@ def _check_trace_options(mosaic, spp, adaptive, pupil, wavelength, out: Path) ->
 
 def _correction(rx: str | None, vertex_mm: float):
     """The ``--rx`` lens in front of the eye (a contact lens at vertex 0), or None."""
-    if rx is None:
-        return None
-    from ..optics.correction import Correction, parse_correction
+    from ..optics.correction import correction_from_text
 
-    try:
-        return Correction(parse_correction(rx), vertex_mm,
-                          "contact" if vertex_mm == 0 else "spectacle")
-    except ValueError as exc:
-        raise UserError(str(exc)) from None
+    return correction_from_text(rx, vertex_mm, "contact" if vertex_mm == 0 else "spectacle")
 
 
 def _trace_summary(cam, res: dict, out: Path, png: Path) -> dict:

@@ -170,17 +170,12 @@ def eye_psf(eye: str, *, pupil_mm: float = 3.0, correction: str | None = None,
             psf = disc_psf(disc, bin_arcmin)
         return EyePSF(psf, bin_arcmin, None, f"synthetic:{name}", time.perf_counter() - t0,
                       {"pupil_mm": pupil_mm})
-    from ..optics.correction import Correction, parse_correction
+    from ..optics.correction import correction_from_text
     from ..optics.eyes import load_eye
     from ..optics.psf import geometric_psf
 
+    corr = correction_from_text(correction)
     e = load_eye(name, accommodation_D=accommodation_D, pupil_mm=pupil_mm)
-    corr = None
-    if correction:
-        try:
-            corr = Correction(parse_correction(correction))
-        except ValueError as exc:
-            raise UserError(str(exc)) from None
     if optics == "wave":
         from ..optics.wave import wave_psf
 

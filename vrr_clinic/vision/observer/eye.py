@@ -113,15 +113,10 @@ def wave_acuity(eye_name: str, *, correction: str | None = None, pupil_mm: float
     """``vrr acuity`` with wave optics: load the eye, parse the correction, predict the
     acuity (:func:`observer_acuity`) and the VSOTF of the PSF it used (:func:`psf_vsotf`:
     no second trace)."""
-    from ...optics.correction import Correction, parse_correction
+    from ...optics.correction import correction_from_text
     from ...optics.eyes import load_eye
 
-    corr = None
-    if correction:
-        try:
-            corr = Correction(parse_correction(correction))
-        except ValueError as exc:
-            raise UserError(str(exc)) from None
+    corr = correction_from_text(correction)
     age = 25.0 if age_years is None else float(age_years)
     p = age_pupil_mm(age) if pupil_mm is None else float(pupil_mm)
     eye = load_eye(eye_name, pupil_mm=p)
