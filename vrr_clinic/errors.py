@@ -27,6 +27,21 @@ class UserError(Exception):
         self.field = field
 
 
+def require_folder(path: str | os.PathLike, what: str) -> Path:
+    """Return ``path`` as a Path to an existing folder, creating it (and its parents) if
+    needed; :class:`UserError` naming ``what`` (e.g. ``"--reports"``) when it is a file or
+    cannot be created."""
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        raise UserError(f"{what} {p} is a file, not a folder")
+    try:
+        p.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UserError(f"{what} {p}: cannot create the folder "
+                        f"({exc.strerror or type(exc).__name__})") from None
+    return p
+
+
 def require_file(path: str | os.PathLike, what: str = "file") -> Path:
     """Return ``path`` as a Path, raising :class:`UserError` if it is not a readable file."""
     p = Path(path)

@@ -95,15 +95,9 @@ def _prepare(root: Path) -> None:
     """Create the cache folder (a UserError when it is a file or cannot be created) and
     remove the temporaries a killed run left in it."""
     from ..atomic_write import sweep_stale
-    from ..errors import UserError
+    from ..errors import UserError, require_folder
 
-    if root.exists() and not root.is_dir():
-        raise UserError(f"--cache-dir {root} is a file, not a folder")
-    try:
-        root.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise UserError(f"--cache-dir {root}: cannot create the folder "
-                        f"({exc.strerror or type(exc).__name__})") from None
+    require_folder(root, "--cache-dir")
     if not os.access(root, os.W_OK | os.X_OK):
         raise UserError(f"--cache-dir {root} is not writable")
     sweep_stale(root)

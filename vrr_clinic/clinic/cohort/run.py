@@ -116,15 +116,10 @@ def run_cohort(source: str | Path, db: str | Path, *, workers: int = 1,
 
 
 def _report_dir(report_dir) -> Path:
-    p = Path(report_dir)
-    if p.exists() and not p.is_dir():
-        raise UserError(f"--reports {p} is a file, not a folder")
-    try:
-        p.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise UserError(f"--reports {p}: cannot create the folder "
-                        f"({exc.strerror or type(exc).__name__})") from None
     from ...atomic_write import sweep_stale
+    from ...errors import require_folder
+
+    p = require_folder(report_dir, "--reports")
 
     sweep_stale(p)
     return p.resolve()
