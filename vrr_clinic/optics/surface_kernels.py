@@ -340,12 +340,8 @@ def quadric_intersect(kind, prm, si, px, py, pz, dx, dy, dz):
 @njit(cache=True, error_model="numpy")
 def intersect(kind, prm, si, aux, px, py, pz, dx, dy, dz):
     """(t, ok) to the surface of ``kind`` in its local frame."""
-    if kind == K_PLANE or kind == K_IDEAL:
-        if dz == 0.0:
-            return 0.0, False
-        return -pz / dz, True
-    if kind == K_CONIC:
-        return conic_intersect(prm[si, P_C], prm[si, P_K], px, py, pz, dx, dy, dz)
+    if kind == K_PLANE or kind == K_IDEAL or kind == K_CONIC:
+        return quadric_intersect(kind, prm, si, px, py, pz, dx, dy, dz)
     return general_intersect(kind, prm, si, aux, px, py, pz, dx, dy, dz)
 
 
