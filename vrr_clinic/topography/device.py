@@ -37,7 +37,9 @@ What varies between exams of one device (a hand-held phone attachment) is data t
 position against the target (``camera_offset_sd_mm``) and of the focal length when nothing
 of known size is in the frame (``focal_sd``); the ``[aperture]`` table the target's front
 opening, which the camera sees directly around the eye (its radius and axial position: the
-exam's magnification, :mod:`vrr_clinic.topography.reconstruct.exam`).
+exam's magnification, :mod:`vrr_clinic.topography.reconstruct.exam`) and, optionally, its
+calibrated out-of-roundness as the camera sees it (``out_of_round_*``: a 2nd harmonic, used
+to fit a rim the frame cuts, :mod:`vrr_clinic.topography.rings.aperture`).
 ``Device.for_exam(...)`` is the device of one exam.
 
 Stable API (used by the reconstruction stage — keep these signatures):
@@ -170,6 +172,15 @@ class Device:
     #: the target's front opening seen directly by the camera: radius and z (mm), or None
     aperture_radius_mm: float | None = None
     aperture_z_mm: float | None = None
+    #: the opening's out-of-roundness as the camera sees it, a calibrated 2nd harmonic of
+    #: its image radius, r(phi) = R (1 + rel cos 2(phi - axis)): amplitude (fraction of the
+    #: radius) and axis (deg of the longest radius, counter-clockwise from the image's +x,
+    #: y up, in the frame as captured: width_px x height_px), each with its 1 sigma; rel 0 =
+    #: round (a partial rim is then fitted as a circle and its sigma widened instead)
+    aperture_out_of_round_rel: float = 0.0
+    aperture_out_of_round_axis_deg: float = 0.0
+    aperture_out_of_round_rel_sd: float = 0.0
+    aperture_out_of_round_axis_sd_deg: float = 0.0
     #: what the reconstruction uses: the ring ``edges`` or the ``band_centres`` between them,
     #: from feature ``first_feature`` outward (the innermost may be unusable: next to the
     #: camera hole's reflex it is the most biased by blur)
@@ -603,12 +614,17 @@ def _parse_device(data: dict, origin: str) -> Device:
         if not isinstance(tbl, dict):
             raise UserError(f"device file {origin}: [{nm}] must be a table")
     ap_r = ap_z = None
+    oor = (0.0, 0.0, 0.0, 0.0)
     if ap_t:
         ap_r = _num(ap_t, "radius_mm", "aperture")
         ap_z = _num(ap_t, "z_mm", "aperture") + zoff
         if not 0 < ap_r <= 200 or not ap_z < 0:
             raise UserError("device file: the aperture needs 0 < radius_mm <= 200 and must lie "
                             "in front of the eye (z < 0)")
+        oor = (_tolerance(ap_t, "out_of_round_rel", 0.0, 0.05, "aperture"),
+               _num(ap_t, "out_of_round_axis_deg", "aperture", default=0.0) % 180.0,
+               _tolerance(ap_t, "out_of_round_rel_sd", 0.0, 0.05, "aperture"),
+               _tolerance(ap_t, "out_of_round_axis_sd_deg", 0.0, 90.0, "aperture"))
     return Device(
         name=str(dev.get("name", origin)),
         description=str(dev.get("description", "")),
@@ -622,6 +638,10 @@ def _parse_device(data: dict, origin: str) -> Device:
         repeatability=_repeatability(data.get("repeatability"), origin),
         aperture_radius_mm=ap_r,
         aperture_z_mm=ap_z,
+        aperture_out_of_round_rel=oor[0],
+        aperture_out_of_round_axis_deg=oor[1],
+        aperture_out_of_round_rel_sd=oor[2],
+        aperture_out_of_round_axis_sd_deg=oor[3],
         features=features,
         first_feature=first_feature,
         eye_distance_sd_mm=_tolerance(ex_t, "eye_distance_sd_mm", 0.0, 20.0, "exam"),

@@ -345,7 +345,7 @@ def measure_rings(image, device=None, *, options: AnalysisOptions | None = None,
     ring pattern."""
     from .device import load_device
     from .reconstruct.exam import estimate_exam_geometry, feature_edges
-    from .rings.aperture import detect_aperture
+    from .rings.aperture import detect_aperture, rim_shape_for_frame
     from .rings.detection import detect_rings, load_image, to_gray
 
     opts = _options(options, changes)
@@ -356,6 +356,9 @@ def measure_rings(image, device=None, *, options: AnalysisOptions | None = None,
     if img.ndim not in (2, 3) or min(img.shape[:2]) < 32:
         raise UserError("image must be a 2-D grey or colour image of at least 32 x 32 px")
     gray = to_gray(img)
+    # the aperture's calibrated out-of-roundness is stated in the capture's frame: from the
+    # device's own camera, before its optics are fitted to this image
+    rim_shape = rim_shape_for_frame(dev, gray.shape[1], gray.shape[0])
     if gray.shape != (dev.camera.height_px, dev.camera.width_px):
         dev = dev.fitted_to(gray.shape[1], gray.shape[0])  # the nominal optics, uniformly
     det = detect_rings(gray, dev, n_meridians=opts.n_meridians, center_px=center_px)
@@ -374,7 +377,7 @@ def measure_rings(image, device=None, *, options: AnalysisOptions | None = None,
     else:
         p = det.extra.get("pattern") or {}
         ap = detect_aperture(gray, det.reflex_px, p.get("extent_px", 100.0),
-                             p.get("spacing_px"))
+                             p.get("spacing_px"), shape=rim_shape)
         steps["aperture"] = StepStatus(
             "ok" if ap is not None else "skipped", time.perf_counter() - t1,
             "" if ap is not None else "the target's aperture is not in the frame: nominal "

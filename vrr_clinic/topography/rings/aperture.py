@@ -14,6 +14,19 @@ it), and a circle fitted to them by least squares with iterative rejection of po
 it (lashes, a lid or skin in front of the rim, the frame's border). Rays that leave
 the image are dropped, so off-centre and cropped frames work as long as a third of the rim
 is in view.
+
+The opening is not quite round as the camera sees it: a device file may state its
+out-of-roundness, a 2nd harmonic of the image radius calibrated on full rims
+(:class:`RimShape`; SmartKC: 0.46 % at 42 deg on both sample photographs). A full rim
+averages it out; a partial one, fitted as a circle with a free centre, takes part of it as a
+shorter or longer radius (a half arc of either SmartKC photograph: 0.7-0.8 % short). With
+the shape known the partial arc is fitted as that shape (:func:`_fit_circle_robust`'s
+``shape``), and its radius carries the calibration's sigma instead of the circle's
+partial-arc allowance. The harmonic's axis is fixed to the camera (the cone is clipped to
+the phone), so it follows the frame: :func:`rim_shape_for_frame` turns it by 90 deg for a
+frame turned from the capture's portrait to landscape (a 2nd harmonic does not tell +90
+from -90 deg), and gives None -- the circle, as without a calibration -- for a square
+frame, whose orientation is unknown.
 """
 
 from __future__ import annotations
@@ -23,7 +36,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["ApertureCircle", "detect_aperture"]
+__all__ = ["ApertureCircle", "RimShape", "detect_aperture", "rim_shape_for_frame"]
 
 #: the rim must be seen on at least this fraction of its circumference, in at least three
 #: of its four quadrants (a frame that cuts the rim on all four sides leaves arcs near its
@@ -34,6 +47,61 @@ MIN_QUADRANTS = 3
 MAX_RMS_REL = 0.01
 #: relative 1-sigma of the radius from the rim's out-of-roundness, per missing arc fraction
 PARTIAL_ARC_SD_REL = 0.015
+
+
+#: a frame whose sides differ by less than this fraction has no known orientation
+SQUARE_FRAME_REL = 0.02
+
+
+@dataclass(frozen=True)
+class RimShape:
+    """The rim's calibrated out-of-roundness in one image frame: its image radius is
+    ``R (1 + amplitude_rel cos 2(phi - axis))``, ``phi`` counter-clockwise from the image's +x
+    axis with y up, ``axis_deg`` the direction of the longest radius; with the 1-sigma of
+    each (the device file's ``[aperture]`` ``out_of_round_*``)."""
+
+    amplitude_rel: float
+    axis_deg: float
+    amplitude_sd_rel: float = 0.0
+    axis_sd_deg: float = 0.0
+
+    def turned(self, angle_deg: float) -> RimShape:
+        """The same shape in a frame turned counter-clockwise by ``angle_deg``."""
+        return RimShape(self.amplitude_rel, (self.axis_deg + angle_deg) % 180.0,
+                        self.amplitude_sd_rel, self.axis_sd_deg)
+
+    def to_json(self) -> dict:
+        """JSON-ready dict."""
+        return {"amplitude_rel": float(self.amplitude_rel), "axis_deg": float(self.axis_deg),
+                "amplitude_sd_rel": float(self.amplitude_sd_rel),
+                "axis_sd_deg": float(self.axis_sd_deg)}
+
+
+def rim_shape_for_frame(device, width_px: int, height_px: int) -> RimShape | None:
+    """The device's calibrated rim shape (``device.aperture_out_of_round_*``, stated in its
+    camera's frame as captured) in a ``width_px`` x ``height_px`` image, or None when the
+    device states none or the frame's orientation is unknown.
+
+    The shape is fixed to the camera, so what matters is how the image's frame lies against
+    the capture's: a frame whose longer side is the capture's longer side is taken as
+    captured (a crop, a zoom, a resize keep it; a rotation by a few degrees in the frame
+    moves the axis by as much, which on a half arc costs far less than the circle's bias:
+    docs/bench/topography-rings.md); one turned to the other orientation is the capture
+    turned by 90 deg (a photograph saved sideways); a square one (either sides' ratio, or a
+    square sensor) is not known: None."""
+    rel = float(getattr(device, "aperture_out_of_round_rel", 0.0) or 0.0)
+    if rel <= 0.0:
+        return None
+    cam = device.camera
+    cw, ch = int(cam.width_px), int(cam.height_px)
+    w, h = int(width_px), int(height_px)
+    if abs(cw - ch) <= SQUARE_FRAME_REL * max(cw, ch) or \
+            abs(w - h) <= SQUARE_FRAME_REL * max(w, h):
+        return None
+    shape = RimShape(rel, float(device.aperture_out_of_round_axis_deg),
+                     float(device.aperture_out_of_round_rel_sd),
+                     float(device.aperture_out_of_round_axis_sd_deg))
+    return shape if (cw > ch) == (w > h) else shape.turned(90.0)
 
 
 @dataclass
@@ -52,18 +120,40 @@ class ApertureCircle:
     #: the rim's edge points kept by the fit (image x, y in px), for checks against them
     x_px: np.ndarray | None = field(default=None, repr=False, compare=False)
     y_px: np.ndarray | None = field(default=None, repr=False, compare=False)
+    #: the calibrated out-of-roundness the fit took as known (in this image's frame), or
+    #: None: fitted as a circle
+    shape: RimShape | None = None
 
     def to_json(self) -> dict:
         """JSON-ready dict."""
         return {"center_px": [float(self.center_px[0]), float(self.center_px[1])],
                 "radius_px": float(self.radius_px), "radius_sd_px": float(self.radius_sd_px),
                 "rms_px": float(self.rms_px), "n_points": int(self.n_points),
-                "arc_fraction": float(self.arc_fraction)}
+                "arc_fraction": float(self.arc_fraction),
+                "shape": None if self.shape is None else self.shape.to_json()}
 
 
-def _fit_circle_robust(x, y, n_iter: int = 6):
+def _shape_residual(x, y, cx, cy, r, shape: RimShape | None):
+    """Radial residuals of points (x, y) against the rim (cx, cy, r) of ``shape`` (None: a
+    circle), and their Jacobian (n, 3) in (cx, cy, r)."""
+    dx, dy = x - cx, y - cy
+    d = np.hypot(dx, dy)
+    if shape is None:
+        return d - r, np.column_stack([-dx / d, -dy / d, -np.ones(d.size)])
+    a, th = shape.amplitude_rel, math.radians(shape.axis_deg)
+    u, v = dx, -dy  # y up
+    ang = 2.0 * (np.arctan2(v, u) - th)
+    g = -2.0 * r * a * np.sin(ang)  # d(model)/d(phi); d(phi)/d(cx) = v/d^2, d(cy) = u/d^2
+    d2 = d * d
+    J = np.column_stack([-u / d - g * v / d2, v / d - g * u / d2, -(1.0 + a * np.cos(ang))])
+    return d - r * (1.0 + a * np.cos(ang)), J
+
+
+def _fit_circle_robust(x, y, n_iter: int = 6, shape: RimShape | None = None):
     """Algebraic circle fit, refined by Gauss-Newton on the geometric distance, with points
-    beyond 3 robust SDs (at least 2 px) rejected at each round. Returns (cx, cy, r, keep)."""
+    beyond 3 robust SDs (at least 2 px) rejected at each round. With ``shape`` the rim is
+    that known out-of-roundness about a free centre and radius instead (``r`` its mean
+    radius: the harmonic averages out over a full turn). Returns (cx, cy, r, keep)."""
     keep = np.isfinite(x) & np.isfinite(y)
     cx = cy = r = float("nan")
     for _ in range(n_iter):
@@ -74,14 +164,19 @@ def _fit_circle_robust(x, y, n_iter: int = 6):
         sol, *_ = np.linalg.lstsq(A, xs * xs + ys * ys, rcond=None)
         cx, cy = sol[0] / 2, sol[1] / 2
         r = math.sqrt(max(sol[2] + cx * cx + cy * cy, 0.0))
-        for _ in range(5):  # geometric refinement
-            dx, dy = xs - cx, ys - cy
-            d = np.hypot(dx, dy)
-            res = d - r
-            J = np.column_stack([-dx / d, -dy / d, -np.ones(d.size)])
+        for _ in range(5):  # geometric refinement (the shape's, from the circle's start)
+            res, J = _shape_residual(xs, ys, cx, cy, r, None)
             step, *_ = np.linalg.lstsq(J, -res, rcond=None)
             cx, cy, r = cx + step[0], cy + step[1], r + step[2]
-        res_all = np.hypot(x - cx, y - cy) - r
+        if shape is not None:
+            for _ in range(8):
+                res, J = _shape_residual(xs, ys, cx, cy, r, shape)
+                step, *_ = np.linalg.lstsq(J, -res, rcond=None)
+                cx, cy, r = cx + step[0], cy + step[1], r + step[2]
+                if float(np.max(np.abs(step))) < 1e-6:
+                    break
+        with np.errstate(invalid="ignore"):
+            res_all = _shape_residual(x, y, cx, cy, r, shape)[0]
         mad = 1.4826 * float(np.median(np.abs(res_all[keep]))) + 1e-9
         new = np.isfinite(res_all) & (np.abs(res_all) < max(3.0 * mad, 2.0))
         if np.array_equal(new, keep):
@@ -129,8 +224,8 @@ def _ransac_circle(ang, cand_r, cand_w, tol, rng, n_iter: int = 400):
 
 
 def detect_aperture(gray: np.ndarray, reflex_px, pattern_extent_px: float,
-                    spacing_px: float | None = None, n_rays: int = 360
-                    ) -> ApertureCircle | None:
+                    spacing_px: float | None = None, n_rays: int = 360,
+                    shape: RimShape | None = None) -> ApertureCircle | None:
     """Find the target's front opening around the ring pattern (see the module docstring).
 
     ``gray``: the grey image (float, 0-1) the rings were found in; ``reflex_px``: the ring
@@ -141,7 +236,9 @@ def detect_aperture(gray: np.ndarray, reflex_px, pattern_extent_px: float,
     strong complete rim beats the limbus or a lid margin, which lashes and lids interrupt;
     and a circle well outside it seen on a third of the rays wins over it: the opening frames
     the eye); on each ray the strongest rise near that circle is then taken. None
-    when no circle covering a third of the rays is found."""
+    when no circle covering a third of the rays is found. ``shape``: the rim's known
+    out-of-roundness in this frame (:func:`rim_shape_for_frame`), fitted as known; None: a
+    circle."""
     import cv2
     from scipy.ndimage import gaussian_filter1d
 
@@ -233,10 +330,10 @@ def detect_aperture(gray: np.ndarray, reflex_px, pattern_extent_px: float,
     good &= okf.all(axis=1) & np.isfinite(r_edge)
     x = np.where(good, cx0 + ca * r_edge, np.nan)
     y = np.where(good, cy0 - sa * r_edge, np.nan)
-    cx, cy, r, keep = _fit_circle_robust(x, y)
+    cx, cy, r, keep = _fit_circle_robust(x, y, shape=shape)
     if not np.isfinite(r) or keep.sum() < MIN_ARC_FRACTION * n_rays:
         return None
-    res = np.hypot(x[keep] - cx, y[keep] - cy) - r
+    res, J = _shape_residual(x[keep], y[keep], cx, cy, r, shape)
     rms = float(np.sqrt(np.mean(res**2)))
     # arc covered: the fraction of 5-degree sectors (about the circle's centre) with points
     phi = np.mod(np.arctan2(-(y[keep] - cy), x[keep] - cx), 2 * math.pi)
@@ -254,6 +351,41 @@ def detect_aperture(gray: np.ndarray, reflex_px, pattern_extent_px: float,
     # out-of-roundness, which a full circle averages out (a half arc of either SmartKC
     # photograph, cropped off-centre, reads the radius 0.7-0.8 % small)
     n_eff = max(3.0, 36.0 * arc)
-    sd = math.hypot(rms / math.sqrt(n_eff), PARTIAL_ARC_SD_REL * (1.0 - arc) * r)
+    if shape is None:
+        sd = math.hypot(rms / math.sqrt(n_eff), PARTIAL_ARC_SD_REL * (1.0 - arc) * r)
+    else:
+        sd = math.hypot(_fit_radius_sd(J, rms, n_eff), _shape_radius_sd(J, x[keep], y[keep],
+                                                                      cx, cy, r, shape))
     return ApertureCircle((float(cx), float(cy)), float(r), float(sd), rms, int(keep.sum()),
-                          arc, x[keep].copy(), y[keep].copy())
+                          arc, x[keep].copy(), y[keep].copy(), shape)
+
+
+def _fit_radius_sd(J, rms: float, n_eff: float) -> float:
+    """1 sigma of the fitted radius from the residuals: the least-squares covariance of
+    (cx, cy, r), its points counted as ``n_eff`` independent ones (residuals are correlated
+    along the rim). On a full rim this is rms / sqrt(n_eff); on a partial arc the centre
+    and the radius trade against each other and it grows (2.3 x on a half arc)."""
+    JtJ = J.T @ J
+    try:
+        var = float(np.linalg.inv(JtJ)[2, 2])
+    except np.linalg.LinAlgError:
+        return float("inf")
+    return rms * math.sqrt(max(var, 0.0) * J.shape[0] / n_eff)
+
+
+def _shape_radius_sd(J, x, y, cx, cy, r, shape: RimShape) -> float:
+    """1 sigma of the fitted radius from the shape's calibration: the radius change a
+    1-sigma change of the harmonic's amplitude, and of its axis, makes on these points
+    (linearised: the radial change projected on the fit's (cx, cy, r) directions). Zero on
+    a full, evenly sampled rim; on a half arc about 1.6 x the amplitude's sigma."""
+    phi = np.arctan2(-(y - cy), x - cx)
+    ang = 2.0 * (phi - math.radians(shape.axis_deg))
+    dh_a = r * np.cos(ang) * shape.amplitude_sd_rel
+    dh_t = 2.0 * r * shape.amplitude_rel * np.sin(ang) * math.radians(shape.axis_sd_deg)
+    out = 0.0
+    for dh in (dh_a, dh_t):
+        # a radial change dh moves the fitted (cx, cy, r) by the least-squares step that
+        # absorbs it: residual d - model grows by -dh, so the step solves J step = dh
+        step, *_ = np.linalg.lstsq(J, dh, rcond=None)
+        out = math.hypot(out, float(step[2]))
+    return out
