@@ -151,9 +151,12 @@ def _shape_residual(x, y, cx, cy, r, shape: RimShape | None):
 
 def _fit_circle_robust(x, y, n_iter: int = 6, shape: RimShape | None = None):
     """Algebraic circle fit, refined by Gauss-Newton on the geometric distance, with points
-    beyond 3 robust SDs (at least 2 px) rejected at each round. With ``shape`` the rim is
-    that known out-of-roundness about a free centre and radius instead (``r`` its mean
-    radius: the harmonic averages out over a full turn). Returns (cx, cy, r, keep)."""
+    beyond 3 robust SDs (at least 2 px) of the circle rejected at each round. With
+    ``shape`` the points the circle kept are then fitted as that known out-of-roundness
+    about a free centre and radius (``r`` its mean radius: the harmonic averages out over a
+    full turn). The rejection stays the circle's: the harmonic (under 3 px on SmartKC) is
+    well inside its 3 robust SDs, and a full rim keeps the same points either way. Returns
+    (cx, cy, r, keep)."""
     keep = np.isfinite(x) & np.isfinite(y)
     cx = cy = r = float("nan")
     for _ in range(n_iter):
@@ -164,24 +167,24 @@ def _fit_circle_robust(x, y, n_iter: int = 6, shape: RimShape | None = None):
         sol, *_ = np.linalg.lstsq(A, xs * xs + ys * ys, rcond=None)
         cx, cy = sol[0] / 2, sol[1] / 2
         r = math.sqrt(max(sol[2] + cx * cx + cy * cy, 0.0))
-        for _ in range(5):  # geometric refinement (the shape's, from the circle's start)
+        for _ in range(5):  # geometric refinement
             res, J = _shape_residual(xs, ys, cx, cy, r, None)
             step, *_ = np.linalg.lstsq(J, -res, rcond=None)
             cx, cy, r = cx + step[0], cy + step[1], r + step[2]
-        if shape is not None:
-            for _ in range(8):
-                res, J = _shape_residual(xs, ys, cx, cy, r, shape)
-                step, *_ = np.linalg.lstsq(J, -res, rcond=None)
-                cx, cy, r = cx + step[0], cy + step[1], r + step[2]
-                if float(np.max(np.abs(step))) < 1e-6:
-                    break
-        with np.errstate(invalid="ignore"):
-            res_all = _shape_residual(x, y, cx, cy, r, shape)[0]
+        res_all = np.hypot(x - cx, y - cy) - r
         mad = 1.4826 * float(np.median(np.abs(res_all[keep]))) + 1e-9
         new = np.isfinite(res_all) & (np.abs(res_all) < max(3.0 * mad, 2.0))
         if np.array_equal(new, keep):
             break
         keep = new
+    if shape is not None and keep.sum() >= 8:
+        xs, ys = x[keep], y[keep]
+        for _ in range(10):  # from the circle: the harmonic is a small change
+            res, J = _shape_residual(xs, ys, cx, cy, r, shape)
+            step, *_ = np.linalg.lstsq(J, -res, rcond=None)
+            cx, cy, r = cx + step[0], cy + step[1], r + step[2]
+            if float(np.max(np.abs(step))) < 1e-7:
+                break
     return cx, cy, r, keep
 
 
