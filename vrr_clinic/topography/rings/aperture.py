@@ -108,8 +108,9 @@ def rim_shape_for_frame(device, width_px: int, height_px: int) -> RimShape | Non
 class ApertureCircle:
     """The front opening's image: ``center_px`` (x, y), ``radius_px`` with its 1-sigma
     ``radius_sd_px`` (from the fit's residuals, inflated for their correlation along the
-    rim), the residual ``rms_px``, the number of edge points kept and the fraction of the
-    circumference they cover."""
+    rim; plus, for a partial arc, the circle's allowance for the rim's out-of-roundness or,
+    fitted with a known ``shape``, that shape's calibration sigma), the residual ``rms_px``,
+    the number of edge points kept and the fraction of the circumference they cover."""
 
     center_px: tuple[float, float]
     radius_px: float
