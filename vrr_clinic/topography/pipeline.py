@@ -365,7 +365,10 @@ def measure_rings(image, device=None, *, options: AnalysisOptions | None = None,
         raise UserError(f"only {int(det.found.sum())} ring-edge points found; not a usable "
                         "Placido image")
     t1 = time.perf_counter()
-    steps["rings"] = StepStatus("ok", t1 - t0)
+    s_d = det.extra.get("deconvolved_sigma_px")
+    steps["rings"] = StepStatus("ok", t1 - t0, message="" if s_d is None else (
+        f"the mires had merged: read after deconvolving the measured edge blur "
+        f"({det.extra['blur_before_deconvolution_px']:.2f} px) by {s_d:.2f} px"))
     ap = None
     if opts.geometry == "nominal":
         steps["aperture"] = StepStatus("skipped", message="nominal geometry asked for")

@@ -18,14 +18,17 @@ import pytest
 from vrr_clinic.errors import UserError
 from vrr_clinic.topography.pipeline import analyze_image
 from vrr_clinic.topography.rings.detection import (
+    DECONV_MAX_GAIN,
+    DECONV_TARGET_BLUR_PX,
     MAX_UNMEASURED_SECTOR_DEG,
     _hole_centroid,
     _off_hole,
+    deconvolve_gaussian,
     detect_rings,
     load_image,
     unmeasured_sector_deg,
 )
-from vrr_clinic.topography.validation.variants import make_variant
+from vrr_clinic.topography.validation.variants import blur, make_variant
 
 KC = Path(__file__).resolve().parents[3] / "patients" / "smartkc-keratoconus" / "placido.jpg"
 
@@ -79,19 +82,73 @@ def kc():
 
 
 def test_blurred_keratoconic_photograph_is_centred_and_refused(kc):
-    """Blurred by 3 px, the inner mires merge: the rings are numbered about the reflex of
-    the unblurred photograph (within 1 px; before, 4.7 px off, a sector one ring off and
-    K1 4.2 D flat accepted), and the sector that kept only the hole's edges (about 130
-    degrees) is refused in one line instead of read from an extrapolated surface."""
+    """Blurred by 3 px, the inner mires merge: read as it is (no deconvolution), the rings
+    are numbered about the reflex of the unblurred photograph (within 1 px; before, 4.7 px
+    off, a sector one ring off and K1 4.2 D flat accepted), and the sector that kept only
+    the hole's edges (about 130 degrees) is refused in one line instead of read from an
+    extrapolated surface."""
     ref = detect_rings(kc, "smartkc")
     assert ref.refusal is None
+    assert ref.extra.get("deconvolved_sigma_px") is None
     assert unmeasured_sector_deg(ref.radius_px) < 20.0  # the strut's wedge
-    det = detect_rings(make_variant(kc, "blur 3 px"), "smartkc")
+    det = detect_rings(make_variant(kc, "blur 3 px"), "smartkc", deconvolve=False)
     assert math.hypot(det.center_px[0] - ref.reflex_px[0],
                       det.center_px[1] - ref.reflex_px[1]) < 1.0
     assert unmeasured_sector_deg(det.radius_px) > MAX_UNMEASURED_SECTOR_DEG
-    with pytest.raises(UserError, match="middle rings are lost"):
-        analyze_image(make_variant(kc, "blur 3 px"), "smartkc")
+    assert "middle rings are lost" in det.refusal
+
+
+def test_blurred_keratoconic_photograph_read_after_deconvolution(kc):
+    """The same photograph blurred by 3 px, read after undoing its measured blur (2.2 px)
+    down to 1 px: every meridian but the strut's measured again, centred on the unblurred
+    reflex, and its Sim-K within 0.25 D of the unblurred photograph's (measured: +0.06 /
+    -0.06 D)."""
+    blurred = make_variant(kc, "blur 3 px")
+    det = detect_rings(blurred, "smartkc")
+    assert det.refusal is None
+    s_d = det.extra["deconvolved_sigma_px"]
+    s_b = det.extra["blur_before_deconvolution_px"]
+    assert s_d == pytest.approx(math.sqrt(s_b**2 - DECONV_TARGET_BLUR_PX**2))
+    assert 1.5 < s_b < 3.2  # the blur measured is the photograph's, not more
+    assert unmeasured_sector_deg(det.radius_px) < 20.0
+    assert det.rings_detected >= 22 and det.coverage >= 0.5
+    ref = detect_rings(kc, "smartkc")
+    assert math.hypot(det.reflex_px[0] - ref.reflex_px[0],
+                      det.reflex_px[1] - ref.reflex_px[1]) < 1.0
+    k0 = analyze_image(kc, "smartkc").to_json()["simk"]
+    k3 = analyze_image(blurred, "smartkc").to_json()["simk"]
+    assert abs(k3["k1_D"] - k0["k1_D"]) < 0.25
+    assert abs(k3["k2_D"] - k0["k2_D"]) < 0.25
+
+
+def test_blur_beyond_reach_still_refused(kc):
+    """Blurred by 3.25 px the crop's pattern is gone even for the deconvolved reading:
+    refused in one line, not a surface."""
+    with pytest.raises(UserError, match="no concentric ring pattern"):
+        analyze_image(blur(kc, 3.25), "smartkc")
+
+
+def test_deconvolve_gaussian_closed_form():
+    """A cosine grating (period 10 px, amplitude 0.2) blurred by 2 px keeps G = exp(-2 pi^2
+    s^2 / p^2) = 0.454 of its amplitude; the Wiener filter restores G^2 / (G^2 + lam) of it
+    (lam = 1 / (2 * 10)^2: 0.988), to 1 %; the mirrored borders ring only within 4 sigma
+    of the frame's edge (the detector's window reaches far beyond the rings)."""
+    import cv2
+
+    y, x = np.mgrid[0:256, 0:300].astype(np.float64)
+    p, s = 10.0, 2.0
+    img = (0.5 + 0.2 * np.cos(2 * np.pi * (x + 0.3 * y) / p)).astype(np.float32)
+    b = cv2.GaussianBlur(img, (0, 0), s, borderType=cv2.BORDER_REFLECT)
+    k = 2 * np.pi / p * math.hypot(1.0, 0.3)
+    G = math.exp(-0.5 * s * s * k * k)
+    core = (slice(40, -40), slice(40, -40))
+    amp_b = 0.5 * np.ptp(b[core])
+    assert amp_b == pytest.approx(0.2 * G, rel=0.02)
+    d = deconvolve_gaussian(b, s)
+    lam = 1.0 / (2.0 * DECONV_MAX_GAIN) ** 2
+    assert d.shape == b.shape and d.dtype == np.float32
+    assert 0.5 * np.ptp(d[core]) == pytest.approx(0.2 * G * G / (G * G + lam), rel=0.01)
+    assert np.abs(d[8:-8, 8:-8] - 0.5).max() < 0.2 * 1.02
 
 
 def test_blur_2px_still_read(kc):

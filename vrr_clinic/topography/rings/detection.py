@@ -157,6 +157,8 @@ class RingDetection:
             "noise_sigma": self.noise_sigma,
             "blur_sigma_px": self.extra.get("blur_sigma_px"),
             "curvature_blur_sigma_px": self.extra.get("curvature_blur_sigma_px"),
+            # set when a merged-mire photograph was read after undoing its blur
+            "deconvolved_sigma_px": self.extra.get("deconvolved_sigma_px"),
             "reflex_px": list(self.reflex_px),
             "confidence": self.overall_confidence,
             "ring_confidence": [round(float(v), 4) for v in self.ring_confidence],
@@ -198,7 +200,7 @@ def _fit_circle(x: np.ndarray, y: np.ndarray) -> tuple[float, float, float]:
 def detect_rings(image, device: Device | str | None = None, n_meridians: int = 256,
                  dr_px: float = 0.5, sigma_px: float | None = None,
                  center_px: tuple[float, float] | None = None,
-                 r_max_px: float | None = None) -> RingDetection:
+                 r_max_px: float | None = None, *, deconvolve: bool = True) -> RingDetection:
     """Detect and number Placido ring edges in ``image`` (path or array).
 
     No image scale is assumed: the reflex centre, the ring period, the central hole and the
@@ -211,6 +213,13 @@ def detect_rings(image, device: Device | str | None = None, n_meridians: int = 2
 
     An image without a usable ring pattern gives an empty detection whose
     ``extra["refusal"]`` says why (the CLI and the pipeline refuse it in one line).
+
+    A strongly blurred photograph whose narrow mires merged over a sector (refused for its
+    unmeasured sector, :func:`unmeasured_sector_deg`) is read once more after a Wiener
+    deconvolution of its measured blur down to :data:`DECONV_TARGET_BLUR_PX`
+    (:func:`deconvolve_gaussian`; ``extra["deconvolved_sigma_px"]``), and that reading is
+    kept only if it passes every check; ``deconvolve=False`` skips it. Every photograph
+    that is read without it is unchanged.
     """
 
     t0 = time.perf_counter()
@@ -343,7 +352,52 @@ def detect_rings(image, device: Device | str | None = None, n_meridians: int = 2
                 f"the middle rings are lost over {gap:.0f} degrees of meridians (at most "
                 f"{MAX_UNMEASURED_SECTOR_DEG:.0f}; blurred or merged mires?): the Sim-K zone "
                 "is not measured there; not a usable topography")
+            s_b = math.sqrt(curv_var) if np.isfinite(curv_var) else 0.0
+            if deconvolve and s_b > DECONV_MIN_BLUR_PX:
+                # the merged mires' two edges are gone from the blurred image, but the
+                # pattern's fundamental is not: undo the blur beyond a sharp photograph's
+                # and read again (window only; the rest of the frame is left as it is)
+                s_d = math.sqrt(s_b * s_b - DECONV_TARGET_BLUR_PX**2)
+                sharp = gray_full.copy()
+                sharp[y0:y1, x0:x1] = deconvolve_gaussian(gray_full[y0:y1, x0:x1], s_d)
+                again = detect_rings(sharp, dev, n_meridians, dr_px, sigma_px, center_px,
+                                     r_max_px, deconvolve=False)
+                if again.refusal is None:
+                    again.extra["deconvolved_sigma_px"] = s_d
+                    again.extra["blur_before_deconvolution_px"] = s_b
+                    again.seconds = time.perf_counter() - t0
+                    return again
     return out
+
+
+#: a photograph refused for merged mires is deconvolved when its measured edge blur
+#: (``curvature_blur_sigma_px``) exceeds this (px) ...
+DECONV_MIN_BLUR_PX = 1.5
+#: ... down to this blur (px): what the sharp SmartKC photographs show (0.8-0.9 px)
+DECONV_TARGET_BLUR_PX = 1.0
+#: the Wiener filter's largest gain (it bounds the noise and JPEG artefacts amplified)
+DECONV_MAX_GAIN = 10.0
+
+
+def deconvolve_gaussian(gray: np.ndarray, sigma_px: float,
+                        max_gain: float = DECONV_MAX_GAIN) -> np.ndarray:
+    """``gray`` (2-D float) with a Gaussian blur of ``sigma_px`` undone by a Wiener filter
+    G / (G^2 + lam), G = exp(-2 pi^2 sigma^2 f^2) the blur's transfer function and lam =
+    1 / (2 max_gain)^2, so that no frequency is amplified more than ``max_gain`` times
+    (the rings' fundamental, 9-12 px periods, is restored; what the blur took below the
+    8-bit quantum is not). The frame is mirrored by 4 sigma at its borders first (the FFT's
+    wrap-around would otherwise ring at them). float32, same shape."""
+    g = np.asarray(gray, np.float64)
+    pad = int(math.ceil(4 * sigma_px)) + 1
+    p = np.pad(g, pad, mode="reflect")
+    H, W = p.shape
+    fy = np.fft.fftfreq(H)[:, None]
+    fx = np.fft.rfftfreq(W)[None, :]
+    G = np.exp(-2.0 * math.pi**2 * sigma_px**2 * (fx * fx + fy * fy))
+    lam = 1.0 / (2.0 * max_gain) ** 2
+    m = float(p.mean())
+    out = np.fft.irfft2(np.fft.rfft2(p - m) * (G / (G * G + lam)), s=(H, W)) + m
+    return out[pad:pad + g.shape[0], pad:pad + g.shape[1]].astype(np.float32)
 
 
 #: widest sector (degrees) of meridians allowed without the middle ring edges; the SmartKC
