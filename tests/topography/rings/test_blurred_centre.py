@@ -158,3 +158,32 @@ def test_blur_2px_still_read(kc):
     k2 = analyze_image(make_variant(kc, "blur 2 px"), "smartkc").to_json()["simk"]
     assert abs(k2["k1_D"] - k0["k1_D"]) < 0.25
     assert abs(k2["k2_D"] - k0["k2_D"]) < 0.25
+
+
+def test_numbering_disagreement_counts_a_sector_one_ring_off():
+    """Two readings of the same rings (5 px apart), one with a 45-degree sector numbered one
+    ring off: 1/8 of the shared points slip; an origin moved by 0.8 px (first order) none;
+    no shared point: 1.0."""
+    from vrr_clinic.topography.rings.detection import RingDetection, numbering_disagreement
+
+    M, K = 256, 20
+    a = np.arange(M) * 2 * np.pi / M
+    R = np.tile(10.0 + 5.0 * np.arange(K, dtype=float)[:, None], (1, M))
+
+    def det(radius, c=(100.0, 100.0)):
+        return RingDetection(center_px=c, angles_rad=a, radius_px=radius,
+                             confidence=np.ones_like(radius), sigma_px=np.ones_like(radius),
+                             polarity=np.ones(K), image_size_px=(200, 200), noise_sigma=0.0)
+
+    off = R.copy()
+    off[:-1, :32] = R[1:, :32]  # a sector read one ring further out
+    off[-1, :32] = np.nan
+    slipped, n = numbering_disagreement(det(off), det(R))
+    assert n == K * M - 32
+    assert slipped == pytest.approx((K - 1) * 32 / n)
+    # the same circles about an origin 0.8 px away
+    ox = 0.8
+    b = -ox * np.cos(a)
+    moved = -b[None, :] + np.sqrt(b[None, :] ** 2 - ox**2 + R**2)
+    assert numbering_disagreement(det(moved, (100.0 + ox, 100.0)), det(R)) == (0.0, K * M)
+    assert numbering_disagreement(det(np.full_like(R, np.nan)), det(R)) == (1.0, 0)

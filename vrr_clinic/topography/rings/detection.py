@@ -159,6 +159,8 @@ class RingDetection:
             "curvature_blur_sigma_px": self.extra.get("curvature_blur_sigma_px"),
             # set when a merged-mire photograph was read after undoing its blur
             "deconvolved_sigma_px": self.extra.get("deconvolved_sigma_px"),
+            # a strongly blurred photograph's second, deconvolved reading against the first
+            "deconvolution_check": self.extra.get("deconvolution_check"),
             "reflex_px": list(self.reflex_px),
             "confidence": self.overall_confidence,
             "ring_confidence": [round(float(v), 4) for v in self.ring_confidence],
@@ -214,12 +216,16 @@ def detect_rings(image, device: Device | str | None = None, n_meridians: int = 2
     An image without a usable ring pattern gives an empty detection whose
     ``extra["refusal"]`` says why (the CLI and the pipeline refuse it in one line).
 
-    A strongly blurred photograph whose narrow mires merged over a sector (refused for its
-    unmeasured sector, :func:`unmeasured_sector_deg`) is read once more after a Wiener
-    deconvolution of its measured blur down to :data:`DECONV_TARGET_BLUR_PX`
-    (:func:`deconvolve_gaussian`; ``extra["deconvolved_sigma_px"]``), and that reading is
-    kept only if it passes every check; ``deconvolve=False`` skips it. Every photograph
-    that is read without it is unchanged.
+    A strongly blurred photograph (measured edge blur above :data:`DECONV_MIN_BLUR_PX`) is
+    read a second time after a Wiener deconvolution of that blur down to
+    :data:`DECONV_TARGET_BLUR_PX` (:func:`deconvolve_gaussian`), and the two readings must
+    number the rings alike where both measured them (:func:`numbering_disagreement`: at
+    most :data:`DECONV_MAX_SLIPPED` of the shared points half a spacing apart;
+    ``extra["deconvolution_check"]``). One refused because its narrow mires merged over a
+    sector (:func:`unmeasured_sector_deg`) is replaced by the deconvolved reading when that
+    passes every check and agrees (``extra["deconvolved_sigma_px"]``); one read as it is
+    is kept as it is when they agree and refused when they do not. ``deconvolve=False``
+    skips the second reading. A photograph blurred less is unchanged.
     """
 
     t0 = time.perf_counter()
@@ -345,29 +351,85 @@ def detect_rings(image, device: Device | str | None = None, n_meridians: int = 2
     if found.sum() < MIN_POINTS:
         out.extra["refusal"] = (f"only {int(found.sum())} ring-edge points found; not a usable "
                                 "Placido image")
-    else:
-        gap = unmeasured_sector_deg(Rk)
-        if gap > MAX_UNMEASURED_SECTOR_DEG:
+        return out
+    gap = unmeasured_sector_deg(Rk)
+    if gap > MAX_UNMEASURED_SECTOR_DEG:
+        out.extra["refusal"] = (
+            f"the middle rings are lost over {gap:.0f} degrees of meridians (at most "
+            f"{MAX_UNMEASURED_SECTOR_DEG:.0f}; blurred or merged mires?): the Sim-K zone "
+            "is not measured there; not a usable topography")
+    s_b = math.sqrt(curv_var) if np.isfinite(curv_var) else 0.0
+    if not deconvolve or s_b <= DECONV_MIN_BLUR_PX:
+        return out
+    # a strongly blurred photograph is read a second time with its blur undone down to a
+    # sharp photograph's (the window only; the rest of the frame is left as it is): where
+    # the narrow mires' two edges merged, the pattern's fundamental is still there
+    s_d = math.sqrt(s_b * s_b - DECONV_TARGET_BLUR_PX**2)
+    sharp = gray_full.copy()
+    sharp[y0:y1, x0:x1] = deconvolve_gaussian(gray_full[y0:y1, x0:x1], s_d)
+    again = detect_rings(sharp, dev, n_meridians, dr_px, sigma_px, center_px, r_max_px,
+                         deconvolve=False)
+    slipped, common = numbering_disagreement(again, out)
+    shared = again.refusal is None and common >= DECONV_MIN_COMMON * again.found.sum()
+    out.extra["deconvolution_check"] = {"sigma_px": s_d, "slipped_fraction": slipped,
+                                        "shared_points": common,
+                                        "refusal": again.refusal}
+    if out.refusal is None:
+        # read as it is: the deconvolved reading only checks the numbering (on kc_eye_1
+        # blurred by 2.75 px a misnumbered sector read K1 3.7 D flat, and the deconvolved
+        # reading numbered 57 % of the shared points otherwise)
+        if shared and slipped > DECONV_MAX_SLIPPED:
             out.extra["refusal"] = (
-                f"the middle rings are lost over {gap:.0f} degrees of meridians (at most "
-                f"{MAX_UNMEASURED_SECTOR_DEG:.0f}; blurred or merged mires?): the Sim-K zone "
-                "is not measured there; not a usable topography")
-            s_b = math.sqrt(curv_var) if np.isfinite(curv_var) else 0.0
-            if deconvolve and s_b > DECONV_MIN_BLUR_PX:
-                # the merged mires' two edges are gone from the blurred image, but the
-                # pattern's fundamental is not: undo the blur beyond a sharp photograph's
-                # and read again (window only; the rest of the frame is left as it is)
-                s_d = math.sqrt(s_b * s_b - DECONV_TARGET_BLUR_PX**2)
-                sharp = gray_full.copy()
-                sharp[y0:y1, x0:x1] = deconvolve_gaussian(gray_full[y0:y1, x0:x1], s_d)
-                again = detect_rings(sharp, dev, n_meridians, dr_px, sigma_px, center_px,
-                                     r_max_px, deconvolve=False)
-                if again.refusal is None:
-                    again.extra["deconvolved_sigma_px"] = s_d
-                    again.extra["blur_before_deconvolution_px"] = s_b
-                    again.seconds = time.perf_counter() - t0
-                    return again
+                f"two readings of this blurred photograph (as it is, and with its "
+                f"{s_b:.1f} px blur undone) number {100 * slipped:.0f} % of their shared "
+                "ring points differently: a sector is numbered one ring off in one of them; "
+                "not a usable topography")
+        return out
+    if gap <= MAX_UNMEASURED_SECTOR_DEG:
+        return out
+    if shared and slipped <= DECONV_MAX_SLIPPED:
+        again.extra["deconvolved_sigma_px"] = s_d
+        again.extra["blur_before_deconvolution_px"] = s_b
+        again.extra["deconvolution_check"] = dict(out.extra["deconvolution_check"])
+        again.seconds = time.perf_counter() - t0
+        return again
+    out.extra["refusal"] = out.extra["refusal"].replace(
+        "; not a usable topography",
+        f" (deconvolved by {s_d:.1f} px: "
+        + ("refused too" if again.refusal is not None else
+           f"{100 * slipped:.0f} % of the shared ring points numbered otherwise"
+           if slipped > DECONV_MAX_SLIPPED else "too few ring points shared")
+        + "); not a usable topography")
     return out
+
+
+#: the deconvolved reading must number the rings as the blurred one did where that one
+#: measured them: at least this fraction of its points in common ...
+DECONV_MIN_COMMON = 0.2
+#: ... and at most this fraction of the common points half a ring spacing or more apart
+DECONV_MAX_SLIPPED = 0.05
+
+
+def numbering_disagreement(a: RingDetection, b: RingDetection) -> tuple[float, int]:
+    """How differently two detections of one photograph number its rings: the fraction of
+    the points both found (same edge, same meridian) whose radii differ by half a ring
+    spacing or more, and how many points they share. ``b``'s radii are carried to ``a``'s
+    origin to first order in the centres' offset (an origin far off makes the rings
+    disagree, as it should: numbered about it the rings are not the same)."""
+    a_ang = a.angles_rad
+    if a.radius_px.shape != b.radius_px.shape or not np.allclose(a_ang, b.angles_rad):
+        return 1.0, 0
+    dx = b.center_px[0] - a.center_px[0]
+    dy = b.center_px[1] - a.center_px[1]
+    rb = b.radius_px + (dx * np.cos(a_ang) - dy * np.sin(a_ang))[None, :]
+    both = np.isfinite(rb) & a.found
+    n = int(both.sum())
+    if n == 0:
+        return 1.0, 0
+    with np.errstate(invalid="ignore"):
+        spacing = float(np.nanmedian(np.abs(np.diff(a.radius_px, axis=0))))
+    slip = np.abs(a.radius_px[both] - rb[both]) >= 0.5 * spacing
+    return float(slip.mean()), n
 
 
 #: a photograph refused for merged mires is deconvolved when its measured edge blur
