@@ -121,6 +121,21 @@ def test_blurred_keratoconic_photograph_read_after_deconvolution(kc):
     assert abs(k3["k2_D"] - k0["k2_D"]) < 0.25
 
 
+def test_blur_between_the_steps_read_deconvolved(kc):
+    """Blurred by 2.75 px the crop's mires merge too (refused as it is); deconvolved, its
+    two readings agree on every shared point and its Sim-K stays within 0.25 D (measured
+    -0.07 / -0.18 D)."""
+    x = blur(kc, 2.75)
+    assert detect_rings(x, "smartkc", deconvolve=False).refusal is not None
+    det = detect_rings(x, "smartkc")
+    assert det.refusal is None and det.extra["deconvolved_sigma_px"] > 1.0
+    assert det.extra["deconvolution_check"]["slipped_fraction"] <= 0.01
+    k0 = analyze_image(kc, "smartkc").to_json()["simk"]
+    k = analyze_image(x, "smartkc").to_json()["simk"]
+    assert abs(k["k1_D"] - k0["k1_D"]) < 0.25
+    assert abs(k["k2_D"] - k0["k2_D"]) < 0.25
+
+
 def test_blur_beyond_reach_still_refused(kc):
     """Blurred by 3.25 px the crop's pattern is gone even for the deconvolved reading:
     refused in one line, not a surface."""

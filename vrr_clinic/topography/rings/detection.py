@@ -371,7 +371,8 @@ def detect_rings(image, device: Device | str | None = None, n_meridians: int = 2
                          deconvolve=False)
     slipped, common = numbering_disagreement(again, out)
     shared = again.refusal is None and common >= DECONV_MIN_COMMON * again.found.sum()
-    out.extra["deconvolution_check"] = {"sigma_px": s_d, "slipped_fraction": slipped,
+    out.extra["deconvolution_check"] = {"measured_blur_px": s_b, "sigma_px": s_d,
+                                        "slipped_fraction": slipped,
                                         "shared_points": common,
                                         "refusal": again.refusal}
     if out.refusal is None:
