@@ -31,10 +31,10 @@ from ..errors import UserError
 from .bvh import BVH_THRESHOLD, build_bvh
 from .intersect import PRIM_DISK, PRIM_PLANE, PRIM_SPHERE, PRIM_TRI
 from .obj_mesh import MAX_TRIANGLES, read_obj
-from .textures import TextureTable
+from .textures import KIND_IMAGE, TextureTable
 
-__all__ = ["Scene", "load_scene", "parse_scene", "MAX_SCENE_NUMBER", "MAX_SCENE_COORD_M",
-           "MAX_TRIANGLES"]
+__all__ = ["Scene", "load_scene", "parse_scene", "scene_features", "full_build", "FEATURES",
+           "MAX_SCENE_NUMBER", "MAX_SCENE_COORD_M", "MAX_TRIANGLES"]
 
 
 def _view_to_optics(v) -> np.ndarray:
@@ -210,7 +210,37 @@ def _pack(sc: Scene) -> tuple:
             # traversal at all (int64: a BVH scene, int8: primitives tested one by one)
             np.array([use], np.int64 if use else np.int8),
             tex_meta, tex_dark, tex_pix, env, c(lf_meta, dtype=np.float64),
-            c(lf_n, dtype=np.int64), c(lf_data, dtype=np.float32))
+            c(lf_n, dtype=np.int64), c(lf_data, dtype=np.float32),
+            scene_features(sc))
+
+
+#: what a packed scene's feature tags name, in order (see :func:`scene_features`)
+FEATURES = ("planes", "spheres", "triangles", "disks", "light field", "environment map",
+            "image textures")
+
+
+def _tag(present: bool) -> np.ndarray:
+    return np.zeros(0, np.int64 if present else np.int8)
+
+
+def scene_features(sc: Scene) -> tuple:
+    """The scene's feature tags: one zero-length array per :data:`FEATURES` entry, int64
+    when the scene has it, int8 when not. The shading kernels dispatch on these dtypes
+    (:mod:`vrr_clinic.render.shading`), so numba compiles the render kernel for what the
+    scene contains: a checker plane in a constant environment types neither the light
+    field, the environment map, image textures nor spheres, triangles and disks. Each
+    combination is its own signature of the same kernels, cached by numba."""
+    image = any(m[0] == KIND_IMAGE for m in sc.textures.meta)
+    return (_tag(sc.planes.shape[0] > 0), _tag(sc.spheres.shape[0] > 0),
+            _tag(sc.tris.shape[0] > 0), _tag(sc.disks.shape[0] > 0),
+            _tag(sc.light_field is not None), _tag(sc.env_tex >= 0), _tag(image))
+
+
+def full_build(packed: tuple) -> tuple:
+    """A packed scene with every feature tag set: the render kernel's full build (every
+    primitive kind, light field, environment map, image textures), for tests comparing it
+    with the scene's own build."""
+    return packed[:-1] + (tuple(_tag(True) for _ in FEATURES),)
 
 
 # --------------------------------------------------------------------------------------

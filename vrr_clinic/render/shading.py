@@ -36,9 +36,112 @@ def _unpack(scene):
             scene[19], scene[20])
 
 
+# ------------------------------------------------------------------- feature gates
+# A packed scene ends with its feature tags (:func:`vrr_clinic.render.scene.scene_features`:
+# zero-length arrays, int64 when the scene has the feature, int8 when not). Each gate below
+# is a numba-only function whose overload compiles to the feature's code for a present tag
+# and to a constant for an absent one, so the render kernel is typed and compiled for what
+# the scene contains. An absent feature's code is never reached (no primitive of that
+# kind, no light field, no environment map), so every build gives the full build's numbers.
+
+
+def _hit_gate(hit):
+    """A gate for one primitive kind's intersection ``hit`` (distance, -1 for no hit)."""
+
+    def gate(tag, A, i, ox, oy, oz, dx, dy, dz):
+        raise NotImplementedError("numba-only")
+
+    def some(tag, A, i, ox, oy, oz, dx, dy, dz):
+        return hit(A, i, ox, oy, oz, dx, dy, dz)
+
+    def none(tag, A, i, ox, oy, oz, dx, dy, dz):
+        return -1.0
+
+    @overload(gate, inline="always")
+    def _ol(tag, A, i, ox, oy, oz, dx, dy, dz):
+        return some if tag.dtype == types.int64 else none
+
+    return gate
+
+
+_hit_plane, _hit_sphere, _hit_triangle, _hit_disk = (
+    _hit_gate(h) for h in (hit_plane, hit_sphere, hit_triangle, hit_disk))
+
+
+def _light_field(tag, ox, oy, oz, dx, dy, dz, lf_meta, lf_n, lf_data):
+    """:func:`lf_query` for a scene with a light field, -1.0 (missed) otherwise."""
+    raise NotImplementedError("numba-only")
+
+
+def _lf_some(tag, ox, oy, oz, dx, dy, dz, lf_meta, lf_n, lf_data):
+    return lf_query(ox, oy, oz, dx, dy, dz, lf_meta, lf_n, lf_data)
+
+
+def _lf_none(tag, ox, oy, oz, dx, dy, dz, lf_meta, lf_n, lf_data):
+    return -1.0
+
+
+@overload(_light_field, inline="always")
+def _light_field_ol(tag, ox, oy, oz, dx, dy, dz, lf_meta, lf_n, lf_data):
+    return _lf_some if tag.dtype == types.int64 else _lf_none
+
+
+def _env_map(tag, image, env_L, env_tex, dx, dy, dz, tex_meta, tex_dark, tex_pix):
+    """The equirectangular environment map's radiance for a scene that has one (numba only:
+    see the overload)."""
+    raise NotImplementedError("numba-only")
+
+
+def _env_some(tag, image, env_L, env_tex, dx, dy, dz, tex_meta, tex_dark, tex_pix):
+    # equirectangular: centre of the map straight ahead, longitude to the viewer's right
+    vx = -dx
+    vz = -dz
+    lon = np.arctan2(vx, vz)
+    lat = np.arcsin(max(-1.0, min(1.0, dy)))
+    return env_L * tex_lookup(image, env_tex, 0.5 + lon / (2 * np.pi), 0.5 + lat / np.pi,
+                              tex_meta, tex_dark, tex_pix)
+
+
+def _env_none(tag, image, env_L, env_tex, dx, dy, dz, tex_meta, tex_dark, tex_pix):
+    return env_L  # not reached: a scene without a map has env_tex < 0
+
+
+@overload(_env_map, inline="always")
+def _env_map_ol(tag, image, env_L, env_tex, dx, dy, dz, tex_meta, tex_dark, tex_pix):
+    return _env_some if tag.dtype == types.int64 else _env_none
+
+
+def _plane_hit_radiance(tag, image, planes, ptex, i, t, ox, oy, oz, dx, dy, dz, tex_meta,
+                        tex_dark, tex_pix):
+    """:func:`_plane_radiance` for a scene with planes (numba only: see the overload)."""
+    raise NotImplementedError("numba-only")
+
+
+def _plane_some(tag, image, planes, ptex, i, t, ox, oy, oz, dx, dy, dz, tex_meta, tex_dark,
+                tex_pix):
+    return _plane_radiance(image, planes, ptex, i, t, ox, oy, oz, dx, dy, dz, tex_meta,
+                           tex_dark, tex_pix)
+
+
+def _plane_none(tag, image, planes, ptex, i, t, ox, oy, oz, dx, dy, dz, tex_meta, tex_dark,
+                tex_pix):
+    return 0.0  # not reached: the scene has no plane
+
+
+@overload(_plane_hit_radiance, inline="always")
+def _plane_hit_radiance_ol(tag, image, planes, ptex, i, t, ox, oy, oz, dx, dy, dz, tex_meta,
+                           tex_dark, tex_pix):
+    return _plane_some if tag.dtype == types.int64 else _plane_none
+
+
+# ------------------------------------------------------------------- shading
+
+
 @njit(cache=True)
-def _plane_radiance(planes, ptex, i, t, ox, oy, oz, dx, dy, dz, tex_meta, tex_dark, tex_pix):
-    """Radiance of textured plane ``i`` where the ray meets it at distance ``t``."""
+def _plane_radiance(image, planes, ptex, i, t, ox, oy, oz, dx, dy, dz, tex_meta, tex_dark,
+                    tex_pix):
+    """Radiance of textured plane ``i`` where the ray meets it at distance ``t`` (``image``:
+    the scene's image-texture tag)."""
     qx = ox + t * dx - planes[i, 0]
     qy = oy + t * dy - planes[i, 1]
     qz = oz + t * dz - planes[i, 2]
@@ -46,46 +149,50 @@ def _plane_radiance(planes, ptex, i, t, ox, oy, oz, dx, dy, dz, tex_meta, tex_da
     b = qx * planes[i, 6] + qy * planes[i, 7] + qz * planes[i, 8]
     s = 0.5 * (a / planes[i, 9] + 1.0)
     tt = 0.5 * (b / planes[i, 10] + 1.0)
-    return planes[i, 11] * tex_lookup(ptex[i], s, tt, tex_meta, tex_dark, tex_pix)
+    return planes[i, 11] * tex_lookup(image, ptex[i], s, tt, tex_meta, tex_dark, tex_pix)
 
 
 @njit(cache=True)
-def _background(env_L, env_tex, lf_meta, lf_n, lf_data, tex_meta, tex_dark, tex_pix,
+def _background(feat, env_L, env_tex, lf_meta, lf_n, lf_data, tex_meta, tex_dark, tex_pix,
                 ox, oy, oz, dx, dy, dz):
-    """Radiance of a ray that misses the geometry: the light field, else the environment."""
-    L = lf_query(ox, oy, oz, dx, dy, dz, lf_meta, lf_n, lf_data)
+    """Radiance of a ray that misses the geometry: the light field, else the environment.
+    ``feat``: the scene's (light field, environment map, image textures) tags; for a scene
+    with neither a light field nor a map this compiles to the constant environment."""
+    L = _light_field(feat[0], ox, oy, oz, dx, dy, dz, lf_meta, lf_n, lf_data)
     if L >= 0.0:
         return L, 2
     if env_tex < 0:
         return env_L, 0
-    # equirectangular: centre of the map straight ahead, longitude to the viewer's right
-    vx = -dx
-    vz = -dz
-    lon = np.arctan2(vx, vz)
-    lat = np.arcsin(max(-1.0, min(1.0, dy)))
-    return env_L * tex_lookup(env_tex, 0.5 + lon / (2 * np.pi), 0.5 + lat / np.pi,
-                              tex_meta, tex_dark, tex_pix), 0
+    return _env_map(feat[1], feat[2], env_L, env_tex, dx, dy, dz, tex_meta, tex_dark,
+                    tex_pix), 0
+
+
+@njit(cache=True, inline="always")
+def _bg_tags(feat):
+    """The (light field, environment map, image textures) tags of a scene's feature tags."""
+    return (feat[4], feat[5], feat[6])
 
 
 @njit(cache=True, inline="always")
 def _shade(planes, ptex, spheres, tris, disks, ptyp, pidx, bmin, bmax, left, right, start,
            count, use_bvh, tex_meta, tex_dark, tex_pix, env_L, env_tex, lf_meta, lf_n,
-           lf_data, ox, oy, oz, dx, dy, dz, stack):
+           lf_data, feat, ox, oy, oz, dx, dy, dz, stack):
     """Radiance (cd/m^2) along a world-space ray, and what it hit (HIT_*). The scene's
-    arrays one by one, as :func:`_unpack` gives them (see :mod:`.intersect` for why)."""
+    arrays one by one, as :func:`_unpack` gives them (see :mod:`.intersect` for why), and
+    its feature tags ``feat``."""
     t, typ, i = nearest_hit(planes, spheres, tris, disks, ptyp, pidx, bmin, bmax, left, right,
                             start, count, use_bvh, ox, oy, oz, dx, dy, dz, stack)
     if typ == 0:
-        return _plane_radiance(planes, ptex, i, t, ox, oy, oz, dx, dy, dz, tex_meta, tex_dark,
-                               tex_pix), 1
+        return _plane_hit_radiance(feat[0], feat[6], planes, ptex, i, t, ox, oy, oz, dx, dy,
+                                   dz, tex_meta, tex_dark, tex_pix), 1
     if typ == 1:
         return spheres[i, 4], 1
     if typ == 2:
         return tris[i, 9], 1
     if typ == 3:
         return disks[i, 7], 1
-    return _background(env_L, env_tex, lf_meta, lf_n, lf_data, tex_meta, tex_dark, tex_pix,
-                       ox, oy, oz, dx, dy, dz)
+    return _background(_bg_tags(feat), env_L, env_tex, lf_meta, lf_n, lf_data, tex_meta,
+                       tex_dark, tex_pix, ox, oy, oz, dx, dy, dz)
 
 
 @njit(cache=True)
@@ -105,15 +212,16 @@ def shade_ray(scene, ox, oy, oz, dx, dy, dz):
     (planes, ptex, spheres, tris, disks, ptyp, pidx, bmin, bmax, left, right, start, count, use_bvh,
      tm, td, tp, env_L, env_tex, lfm, lfn, lfd) = _unpack(scene)
     return _shade(planes, ptex, spheres, tris, disks, ptyp, pidx, bmin, bmax, left, right,
-                  start, count, use_bvh, tm, td, tp, env_L, env_tex, lfm, lfn, lfd, ox, oy, oz,
-                  dx, dy, dz, np.empty(BVH_STACK, dtype=np.int64))
+                  start, count, use_bvh, tm, td, tp, env_L, env_tex, lfm, lfn, lfd, scene[21],
+                  ox, oy, oz, dx, dy, dz, np.empty(BVH_STACK, dtype=np.int64))
 
 
 @njit(cache=True)
-def _prim_hits(kind, A, i, lo, hi, pos, dirs, zs, st, best_t, best_typ, best_i):
+def _prim_hits(kinds, kind, A, i, lo, hi, pos, dirs, zs, st, best_t, best_typ, best_i):
     """Intersect primitive ``i`` of kind ``kind`` (its table ``A``) with every alive ray of
     the chunk, keeping the nearest hit per ray (primitive-outer: the arrays stay put
-    while the rays stream through)."""
+    while the rays stream through). ``kinds``: the scene's (plane, sphere, triangle, disk)
+    tags: only the kinds it has are compiled."""
     for j in range(lo, hi):
         if st[j] != 0:
             continue
@@ -124,13 +232,13 @@ def _prim_hits(kind, A, i, lo, hi, pos, dirs, zs, st, best_t, best_typ, best_i):
         dy = dirs[1, j]
         dz = zs * dirs[2, j]
         if kind == 0:
-            t = hit_plane(A, i, ox, oy, oz, dx, dy, dz)
+            t = _hit_plane(kinds[0], A, i, ox, oy, oz, dx, dy, dz)
         elif kind == 1:
-            t = hit_sphere(A, i, ox, oy, oz, dx, dy, dz)
+            t = _hit_sphere(kinds[1], A, i, ox, oy, oz, dx, dy, dz)
         elif kind == 2:
-            t = hit_triangle(A, i, ox, oy, oz, dx, dy, dz)
+            t = _hit_triangle(kinds[2], A, i, ox, oy, oz, dx, dy, dz)
         else:
-            t = hit_disk(A, i, ox, oy, oz, dx, dy, dz)
+            t = _hit_disk(kinds[3], A, i, ox, oy, oz, dx, dy, dz)
         q = j - lo
         if t > 0.0 and t < best_t[q]:
             best_t[q] = t
@@ -182,6 +290,7 @@ def shade_chunk(scene, lo, hi, pos, dirs, st, flip_z, L_out, hit_out):
     :func:`shade_ray` on each ray."""
     (planes, ptex, spheres, tris, disks, ptyp, pidx, bmin, bmax, left, right, start, count, use_bvh,
      tm, td, tp, env_L, env_tex, lfm, lfn, lfd) = _unpack(scene)
+    feat = scene[21]
     zs = -1.0 if flip_z else 1.0
     m = hi - lo
     best_t = np.full(m, 1e300)
@@ -200,8 +309,8 @@ def shade_chunk(scene, lo, hi, pos, dirs, st, flip_z, L_out, hit_out):
             else:
                 table = disks
             # one call site with a run-time kind: one compiled _prim_hits, not four
-            _prim_hits(kind, table, pidx[k], lo, hi, pos, dirs, zs, st, best_t, best_typ,
-                       best_i)
+            _prim_hits((feat[0], feat[1], feat[2], feat[3]), kind, table, pidx[k], lo, hi, pos,
+                       dirs, zs, st, best_t, best_typ, best_i)
     else:
         _bvh_hits(scene[13], planes, spheres, tris, disks, ptyp, pidx, bmin, bmax, left,
                   right, start, count, lo, hi, pos, dirs, zs, st, best_t, best_typ, best_i)
@@ -214,8 +323,9 @@ def shade_chunk(scene, lo, hi, pos, dirs, st, flip_z, L_out, hit_out):
         elif typ == 0:
             i = best_i[q]
             t = best_t[q]
-            L_out[j] = _plane_radiance(planes, ptex, i, t, pos[0, j], pos[1, j], zs * pos[2, j],
-                                       dirs[0, j], dirs[1, j], zs * dirs[2, j], tm, td, tp)
+            L_out[j] = _plane_hit_radiance(feat[0], feat[6], planes, ptex, i, t, pos[0, j],
+                                           pos[1, j], zs * pos[2, j], dirs[0, j], dirs[1, j],
+                                           zs * dirs[2, j], tm, td, tp)
             hit_out[j] = 1
         elif typ > 0:
             i = best_i[q]
@@ -227,8 +337,8 @@ def shade_chunk(scene, lo, hi, pos, dirs, st, flip_z, L_out, hit_out):
                 L_out[j] = disks[i, 7]
             hit_out[j] = 1
         else:
-            L, h = _background(env_L, env_tex, lfm, lfn, lfd, tm, td, tp, pos[0, j],
-                               pos[1, j], zs * pos[2, j], dirs[0, j], dirs[1, j],
+            L, h = _background(_bg_tags(feat), env_L, env_tex, lfm, lfn, lfd, tm, td, tp,
+                               pos[0, j], pos[1, j], zs * pos[2, j], dirs[0, j], dirs[1, j],
                                zs * dirs[2, j])
             L_out[j] = L
             hit_out[j] = h

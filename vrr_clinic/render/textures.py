@@ -13,7 +13,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from numba import njit
+from numba import njit, types
+from numba.extending import overload
 
 from ..errors import UserError
 
@@ -160,27 +161,9 @@ class TextureTable:
 
 
 @njit(cache=True, inline="always")
-def tex_lookup(tid, s, t, tex_meta, tex_dark, tex_pix):
-    """Relative luminance of texture ``tid`` at (s, t) in [0, 1]^2 (t = 0 at the bottom)."""
-    kind = tex_meta[tid, 0]
-    if kind == 3:
-        return 1.0
-    if kind == 1 or kind == 2:
-        n = tex_meta[tid, 2]
-        fs = s * n
-        ft = t * n
-        if kind == 1:
-            i = int(np.floor(fs))
-            j = int(np.floor(ft))
-            if (i + j) % 2 == 0:
-                return 1.0
-            return tex_dark[tid]
-        # grid: thin dark lines (5 % of a cell) on white
-        ds = fs - np.floor(fs)
-        dt = ft - np.floor(ft)
-        if ds < 0.05 or ds > 0.95 or dt < 0.05 or dt > 0.95:
-            return tex_dark[tid]
-        return 1.0
+def _bilinear(tid, s, t, tex_meta, tex_pix):
+    """Bilinear lookup of image texture ``tid`` at (s, t) in [0, 1]^2 (t = 0 at the
+    bottom)."""
     off = tex_meta[tid, 1]
     w = tex_meta[tid, 2]
     h = tex_meta[tid, 3]
@@ -206,3 +189,50 @@ def tex_lookup(tid, s, t, tex_meta, tex_dark, tex_pix):
     c = tex_pix[off + j1 * w + i0]
     d = tex_pix[off + j1 * w + i1]
     return (1 - fy) * ((1 - fx) * a + fx * b) + fy * ((1 - fx) * c + fx * d)
+
+
+def _image_lookup(image, tid, s, t, tex_meta, tex_pix):
+    """:func:`_bilinear` when the scene has image textures (``image``: its feature tag,
+    :func:`vrr_clinic.render.scene.scene_features`), nothing compiled otherwise (numba
+    only: see the overload below)."""
+    raise NotImplementedError("numba-only")
+
+
+def _image_none(image, tid, s, t, tex_meta, tex_pix):
+    return 1.0  # not reached: the scene has no image texture
+
+
+def _image_some(image, tid, s, t, tex_meta, tex_pix):
+    return _bilinear(tid, s, t, tex_meta, tex_pix)
+
+
+@overload(_image_lookup, inline="always")
+def _image_lookup_ol(image, tid, s, t, tex_meta, tex_pix):
+    return _image_some if image.dtype == types.int64 else _image_none
+
+
+@njit(cache=True, inline="always")
+def tex_lookup(image, tid, s, t, tex_meta, tex_dark, tex_pix):
+    """Relative luminance of texture ``tid`` at (s, t) in [0, 1]^2 (t = 0 at the bottom).
+    ``image``: the scene's image-texture feature tag (the bilinear lookup is compiled only
+    for scenes that have an image texture)."""
+    kind = tex_meta[tid, 0]
+    if kind == 3:
+        return 1.0
+    if kind == 1 or kind == 2:
+        n = tex_meta[tid, 2]
+        fs = s * n
+        ft = t * n
+        if kind == 1:
+            i = int(np.floor(fs))
+            j = int(np.floor(ft))
+            if (i + j) % 2 == 0:
+                return 1.0
+            return tex_dark[tid]
+        # grid: thin dark lines (5 % of a cell) on white
+        ds = fs - np.floor(fs)
+        dt = ft - np.floor(ft)
+        if ds < 0.05 or ds > 0.95 or dt < 0.05 or dt > 0.95:
+            return tex_dark[tid]
+        return 1.0
+    return _image_lookup(image, tid, s, t, tex_meta, tex_pix)
