@@ -15,91 +15,106 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from ..threads import run_chunks
+from ..optics.kernel import trace_kernel
 from .camera import Camera
-from .optics_path import ALIVE, image_sag, trace_chunk
+from .optics_path import ALIVE, image_sag, no_record
 
 __all__ = ["PupilMask", "exit_pupil_bounds"]
 
 
 @njit(cache=True)
-def _bounds_bin(b, optics, film, half, rmax, nbins, nrad, angles, grid, out, mask):
-    """One film-radius bin of :func:`_bounds_kernel` (a separate, serially compiled
-    function: faster than the same code inside a ``prange`` body). ``optics``: the
-    reversed system and its run table; ``film``: (curvature, 1 + conic, z, rear-element z)."""
+def _bounds_rays(b0, b1, film, half, rmax, nbins, nrad, angles, grid, pos, dirs):
+    """The rays of film-radius bins [b0, b1) of :func:`_bounds_kernel` into (3, N) buffers,
+    in the reversed system's frame (z mirrored): per bin, per film radius (``nrad`` per
+    bin) and azimuth (``angles``), a ``grid`` x ``grid`` grid of rays from the film point
+    to the rear-element plane over [-half, half]^2. ``film``: (curvature, 1 + conic, z,
+    rear-element z)."""
     img_c, img_k, img_z, rear_z = film
     m = grid * grid
     cell = 2.0 * half / grid
-    x0 = 1e300
-    x1 = -1e300
-    y0 = 1e300
-    y1 = -1e300
-    pos = np.empty((3, m))
-    dirs = np.empty((3, m))
-    opl = np.empty(m)
-    st = np.empty(m, np.uint8)
-    for ir in range(nrad):
-        r = rmax * (b + (ir + 0.5) / nrad) / nbins
-        for ia in range(angles.shape[0]):
-            ca = math.cos(angles[ia])
-            sa = math.sin(angles[ia])
-            fx = r * ca
-            fy = r * sa
-            fz, _, _, _ = image_sag(img_c, img_k, fx, fy)
-            fz += img_z
-            # grid of rays from the film point to the rear-element plane, in the reversed
-            # system's frame (z mirrored)
-            for q in range(m):
-                ex = -half + (q % grid + 0.5) * cell
-                ey = -half + (q // grid + 0.5) * cell
-                ddx = ex - fx
-                ddy = ey - fy
-                ddz = rear_z - fz
-                nn = math.sqrt(ddx * ddx + ddy * ddy + ddz * ddz)
-                pos[0, q] = fx
-                pos[1, q] = fy
-                pos[2, q] = -fz
-                dirs[0, q] = ddx / nn
-                dirs[1, q] = ddy / nn
-                dirs[2, q] = -ddz / nn
-                opl[q] = 0.0
-                st[q] = 0
-            trace_chunk(optics, np.int64(0), m, pos, dirs, opl, st)  # not a literal: one signature
-            for q in range(m):
-                if st[q] != ALIVE:
-                    continue
-                ex = -half + (q % grid + 0.5) * cell
-                ey = -half + (q // grid + 0.5) * cell
-                # rotate the pupil point back to the reference azimuth (+x)
-                rx = ca * ex + sa * ey
-                ry = -sa * ex + ca * ey
-                mi = int((rx + half) / cell)
-                mj = int((ry + half) / cell)
-                if 0 <= mi < grid and 0 <= mj < grid:
-                    mask[b, mj, mi] = 1
-                x0 = min(x0, rx - cell)
-                x1 = max(x1, rx + cell)
-                y0 = min(y0, ry - cell)
-                y1 = max(y1, ry + cell)
-    out[b, 0] = x0
-    out[b, 1] = x1
-    out[b, 2] = y0
-    out[b, 3] = y1
+    j = 0
+    for b in range(b0, b1):
+        for ir in range(nrad):
+            r = rmax * (b + (ir + 0.5) / nrad) / nbins
+            for ia in range(angles.shape[0]):
+                fx = r * math.cos(angles[ia])
+                fy = r * math.sin(angles[ia])
+                fz, _, _, _ = image_sag(img_c, img_k, fx, fy)
+                fz += img_z
+                for q in range(m):
+                    ex = -half + (q % grid + 0.5) * cell
+                    ey = -half + (q // grid + 0.5) * cell
+                    ddx = ex - fx
+                    ddy = ey - fy
+                    ddz = rear_z - fz
+                    nn = math.sqrt(ddx * ddx + ddy * ddy + ddz * ddz)
+                    pos[0, j] = fx
+                    pos[1, j] = fy
+                    pos[2, j] = -fz
+                    dirs[0, j] = ddx / nn
+                    dirs[1, j] = ddy / nn
+                    dirs[2, j] = -ddz / nn
+                    j += 1
 
 
-@njit(cache=True, nogil=True)
-def _bounds_bins(first, stop, step, optics, film, half, rmax, nbins, nrad, angles, grid, out,
-                 mask):
-    """Bins ``range(first, stop, step)`` of :func:`_bounds_kernel`, serially."""
-    for b in range(first, stop, step):
-        _bounds_bin(b, optics, film, half, rmax, nbins, nrad, angles, grid, out, mask)
+@njit(cache=True)
+def _bounds_collect(b0, b1, half, nrad, angles, grid, st, out, mask):
+    """Bounds ``out`` (x0, x1, y0, y1) and ``mask`` cells of bins [b0, b1) from the statuses
+    ``st`` of their traced rays (:func:`_bounds_rays` order): the grid cells the rays that
+    get out pass through, rotated back to the reference azimuth (+x)."""
+    m = grid * grid
+    cell = 2.0 * half / grid
+    j = 0
+    for b in range(b0, b1):
+        x0 = 1e300
+        x1 = -1e300
+        y0 = 1e300
+        y1 = -1e300
+        for _ in range(nrad):
+            for ia in range(angles.shape[0]):
+                ca = math.cos(angles[ia])
+                sa = math.sin(angles[ia])
+                for q in range(m):
+                    if st[j] == ALIVE:
+                        ex = -half + (q % grid + 0.5) * cell
+                        ey = -half + (q // grid + 0.5) * cell
+                        rx = ca * ex + sa * ey
+                        ry = -sa * ex + ca * ey
+                        mi = int((rx + half) / cell)
+                        mj = int((ry + half) / cell)
+                        if 0 <= mi < grid and 0 <= mj < grid:
+                            mask[b, mj, mi] = 1
+                        x0 = min(x0, rx - cell)
+                        x1 = max(x1, rx + cell)
+                        y0 = min(y0, ry - cell)
+                        y1 = max(y1, ry + cell)
+                    j += 1
+        out[b, 0] = x0
+        out[b, 1] = x1
+        out[b, 2] = y0
+        out[b, 3] = y1
 
 
-def _bounds_kernel(optics, film, half, rmax, nbins, nrad, angles, grid, out, mask):
-    """Every film-radius bin (:func:`_bounds_bin`), parallel over bins
-    (:func:`vrr_clinic.threads.run_chunks`)."""
-    run_chunks(_bounds_bins, nbins, optics, film, half, rmax, nbins, nrad, angles, grid, out,
-               mask)
+#: rays per batch of bins of the exit-pupil bounds (bounds the buffers: about 60 MB)
+BOUNDS_BATCH_RAYS = 1 << 20
+
+
+def _bounds_kernel(system, film, half, rmax, nbins, nrad, angles, grid, out, mask):
+    """Every film-radius bin, in batches of bins: their rays (:func:`_bounds_rays`) traced
+    backward through the reversed system ``system`` (``pack(λ)``) by the core's
+    :func:`~vrr_clinic.optics.kernel.trace_kernel` (the compiled trace every stage calls,
+    parallel for large batches), then their bounds and mask (:func:`_bounds_collect`)."""
+    per_bin = nrad * angles.shape[0] * grid * grid
+    batch = max(1, BOUNDS_BATCH_RAYS // per_bin)
+    for b0 in range(0, nbins, batch):
+        b1 = min(nbins, b0 + batch)
+        n = (b1 - b0) * per_bin
+        pos = np.empty((3, n))
+        dirs = np.empty((3, n))
+        st = np.zeros(n, np.uint8)
+        _bounds_rays(b0, b1, film, half, rmax, nbins, nrad, angles, grid, pos, dirs)
+        trace_kernel(system, 0, system[0].shape[0], pos, dirs, np.zeros(n), st, no_record())
+        _bounds_collect(b0, b1, half, nrad, angles, grid, st, out, mask)
 
 
 def exit_pupil_bounds(cam: Camera, rmax_mm: float, nbins: int = 64, grid: int = 64,
@@ -118,7 +133,7 @@ def exit_pupil_bounds(cam: Camera, rmax_mm: float, nbins: int = 64, grid: int = 
     out = np.zeros((nbins, 4))
     g1 = 32
     mask = np.zeros((nbins, g1, g1), np.uint8)
-    _bounds_kernel(p.back_optics, p.film, half, rmax_mm, nbins, nrad, angles, g1, out, mask)
+    _bounds_kernel(p.back, p.film, half, rmax_mm, nbins, nrad, angles, g1, out, mask)
     ok = out[:, 0] <= out[:, 1]
     if ok.any():
         ext = float(np.max(np.abs(out[ok])))
@@ -126,7 +141,7 @@ def exit_pupil_bounds(cam: Camera, rmax_mm: float, nbins: int = 64, grid: int = 
     # pass 2: the requested grid over that region only (fine cells: a tight mask)
     out = np.zeros((nbins, 4))
     mask = np.zeros((nbins, grid, grid), np.uint8)
-    _bounds_kernel(p.back_optics, p.film, half, rmax_mm, nbins, nrad, angles, grid, out,
+    _bounds_kernel(p.back, p.film, half, rmax_mm, nbins, nrad, angles, grid, out,
                    mask)
     empty = out[:, 0] > out[:, 1]
     out[empty] = 0.0

@@ -2,10 +2,10 @@
 
 Point sources cannot be hit by rays traced from the film, so they are traced the other way:
 a stratified bundle from the source (or a direction at infinity) through a disk a little
-larger than the entrance pupil, through the camera system by the core's trace (chunk by
-chunk, :func:`vrr_clinic.render.optics_path.trace_chunk`), onto the film or retina. The
-hits carry flux weights, so :func:`splat_film` / :func:`splat_receptors` turn them into
-irradiance (lux) on pixels or cone apertures.
+larger than the entrance pupil, through the camera system by the core's trace
+(:func:`vrr_clinic.optics.kernel.trace_kernel`, the one every stage calls), onto the film
+or retina. The hits carry flux weights, so :func:`splat_film` / :func:`splat_receptors`
+turn them into irradiance (lux) on pixels or cone apertures.
 """
 
 from __future__ import annotations
@@ -15,9 +15,9 @@ import math
 import numpy as np
 from numba import njit
 
-from ..threads import run_chunks
-from .camera import CHUNK_RAYS, Camera
-from .optics_path import ALIVE, MISSED, trace_chunk
+from ..optics.kernel import trace_kernel
+from .camera import Camera
+from .optics_path import ALIVE, MISSED, no_record
 from .rng import key, uniform
 
 __all__ = ["light_trace_point", "forward_state", "sampling_disk", "splat_film",
@@ -80,19 +80,12 @@ def _forward_ray(k, source, disk, sampling):
 
 
 @njit(cache=True)
-def _forward_chunk(k0, k1, optics, source, disk, sampling, out, wts):
-    """Rays [k0, k1) of a forward bundle, traced as one chunk by the core through
-    ``optics`` (a packed system and its run table, :func:`optics_path.trace_chunk`);
-    ``out`` (>= 2, N) gets the end positions (and, when it has 6 rows, directions) of the
-    rays that arrive, NaN for the others; ``wts`` (N,) the flux weights (0 for lost rays)."""
-    m = k1 - k0
-    pos = np.empty((3, m))
-    dirs = np.empty((3, m))
-    opl = np.zeros(m)
-    st = np.empty(m, np.uint8)
-    w = np.empty(m)
-    for q in range(m):
-        px, py, pz, dx, dy, dz, wt, ok = _forward_ray(k0 + q, source, disk, sampling)
+def _forward_rays(source, disk, sampling, pos, dirs, w, st):
+    """Every ray of a forward bundle (:func:`_forward_ray`) into (3, N) buffers ``pos``,
+    ``dirs``, flux weights ``w`` and statuses ``st`` (ALIVE, or MISSED for a ray that
+    cannot start)."""
+    for q in range(pos.shape[1]):
+        px, py, pz, dx, dy, dz, wt, ok = _forward_ray(q, source, disk, sampling)
         pos[0, q] = px
         pos[1, q] = py
         pos[2, q] = pz
@@ -101,41 +94,28 @@ def _forward_chunk(k0, k1, optics, source, disk, sampling, out, wts):
         dirs[2, q] = dz
         w[q] = wt
         st[q] = ALIVE if ok else MISSED
-    trace_chunk(optics, np.int64(0), m, pos, dirs, opl, st)  # not a literal: one signature
-    rows = out.shape[0]
-    for q in range(m):
-        k = k0 + q
-        if st[q] == ALIVE:
-            for r in range(min(rows, 3)):
-                out[r, k] = pos[r, q]
-            for r in range(3, rows):
-                out[r, k] = dirs[r - 3, q]
-            wts[k] = w[q]
-        else:
-            for r in range(rows):
-                out[r, k] = np.nan
-            wts[k] = 0.0
 
 
-@njit(cache=True, nogil=True)
-def _forward_chunks(first, stop, step, optics, source, disk, sampling, out, wts):
-    """Chunks ``range(first, stop, step)`` of :func:`_forward_kernel`, serially."""
-    nside = sampling[0]
-    n = nside * nside
-    for c in range(first, stop, step):
-        k0 = c * CHUNK_RAYS
-        _forward_chunk(k0, min(n, k0 + CHUNK_RAYS), optics, source, disk, sampling, out,
-                       wts)
-
-
-def _forward_kernel(optics, source, disk, sampling, out, wts):
+def _forward_kernel(system, stop, source, disk, sampling, out, wts):
     """A forward (light-traced) bundle of nside^2 rays (see :func:`_forward_ray`) through
-    ``optics`` (a packed camera system and its run table, see
-    :func:`optics_path.trace_chunk`), in chunks of CHUNK_RAYS, parallel over chunks
-    (:func:`vrr_clinic.threads.run_chunks`)."""
+    surfaces [0, stop) of the packed camera system ``system`` (``pack(λ)``) by the core's
+    :func:`~vrr_clinic.optics.kernel.trace_kernel`, the compiled trace every stage calls
+    (block kernel for conic runs, parallel for large bundles); ``out`` (>= 2, N) gets the
+    end positions (and, when it has 6 rows, directions) of the rays that arrive, NaN for the
+    others; ``wts`` (N,) the flux weights (0 for lost rays)."""
     n = int(sampling[0]) ** 2
-    run_chunks(_forward_chunks, (n + CHUNK_RAYS - 1) // CHUNK_RAYS, optics, source, disk,
-               sampling, out, wts)
+    pos = np.empty((3, n))
+    dirs = np.empty((3, n))
+    w = np.empty(n)
+    st = np.empty(n, np.uint8)
+    _forward_rays(source, disk, sampling, pos, dirs, w, st)
+    trace_kernel(system, 0, stop, pos, dirs, np.zeros(n), st, no_record())
+    ok = st == ALIVE
+    rows = out.shape[0]
+    out[:min(rows, 3)] = np.where(ok, pos[:min(rows, 3)], np.nan)
+    if rows > 3:
+        out[3:rows] = np.where(ok, dirs[:rows - 3], np.nan)
+    wts[:] = np.where(ok, w, 0.0)
 
 
 def forward_state(cam: Camera, src, at_inf: bool, nside: int, seed: int) -> np.ndarray:
@@ -145,7 +125,7 @@ def forward_state(cam: Camera, src, at_inf: bool, nside: int, seed: int) -> np.n
     disk_z, disk_r = sampling_disk(cam)
     n = nside * nside
     out = np.full((6, n), np.nan)
-    _forward_kernel(p.fwd_exit_optics, (np.asarray(src, dtype=np.float64), bool(at_inf)),
+    _forward_kernel(p.fwd, p.n_surfaces, (np.asarray(src, dtype=np.float64), bool(at_inf)),
                     (disk_z, disk_r, disk_z - p.front_z_mm + 5.0), (nside, seed, 11, False),
                     out, np.empty(n))
     return out
@@ -179,7 +159,7 @@ def light_trace_point(cam: Camera, src_kind: float, src_xyz, nside: int = 256,
     disk_z, disk_r = sampling_disk(cam)
     hits = np.empty((2, nside * nside))
     wts = np.empty(nside * nside)
-    _forward_kernel(p.fwd_optics, (src, bool(at_inf)),
+    _forward_kernel(p.fwd, p.n_surfaces + 1, (src, bool(at_inf)),
                     (disk_z, disk_r, disk_z - p.front_z_mm + 5.0), (nside, seed, 7, True),
                     hits, wts)
     area_mm2 = math.pi * disk_r ** 2
