@@ -95,8 +95,9 @@ def _bounds_collect(b0, b1, half, nrad, angles, grid, st, out, mask):
         out[b, 3] = y1
 
 
-#: rays per batch of bins of the exit-pupil bounds (bounds the buffers: about 60 MB)
-BOUNDS_BATCH_RAYS = 1 << 20
+#: rays per batch of bins of the exit-pupil bounds (bounds the buffers to about 15 MB; the
+#: core's trace runs a batch on numba's threads from 32,768 rays)
+BOUNDS_BATCH_RAYS = 1 << 18
 
 
 def _bounds_kernel(system, film, half, rmax, nbins, nrad, angles, grid, out, mask):

@@ -146,7 +146,7 @@ def _per_ray_run_ol(tag, lo, hi, kinds, params, aux, n_med, grin, a, b, pos, dir
             types.int32: _run_10, types.int64: _run_11}.get(tag.dtype)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, inline="always", error_model="numpy")
 def trace_chunk(optics, lo, hi, pos, dirs, opl, st):
     """Trace rays [lo, hi) of chunk buffers in place through a packed system, run by run:
     ``optics`` is ``(kinds, params, aux, n_med, grin, runs, tag)``, a system's ``pack(λ)``
@@ -162,11 +162,7 @@ def trace_chunk(optics, lo, hi, pos, dirs, opl, st):
 
     ``pos``, ``dirs``: (3, N) in the *system's* frame (for the reversed system: camera-frame
     z already mirrored); ``opl`` (N,) accumulates; ``st`` (N,) uint8: only ``ALIVE`` rays
-    are traced; a non-finite result becomes ``FAILED``.
-
-    Called, not inlined: the render kernel, the exit-pupil bounds and the forward light
-    tracer (focusing, point emitters) call this one compiled function (one call per chunk),
-    instead of each typing and lowering its own copy of the run loop on a first run."""
+    are traced; a non-finite result becomes ``FAILED``."""
     kinds, params, aux, n_med, grin, runs, tag = optics
     rec = np.zeros((0, 3, 0))
     for r in range(runs.shape[0]):
