@@ -72,7 +72,7 @@ def _scenes(tmp_path) -> dict[str, dict]:
 
 
 def _tags(sc: Scene) -> dict[str, bool]:
-    return {name: t.dtype == np.int64 for name, t in zip(FEATURES, sc.packed()[-1],
+    return {name: t is not None for name, t in zip(FEATURES, sc.packed()[-1],
                                                         strict=True)}
 
 

@@ -219,17 +219,18 @@ FEATURES = ("planes", "spheres", "triangles", "disks", "light field", "environme
             "image textures")
 
 
-def _tag(present: bool) -> np.ndarray:
-    return np.zeros(0, np.int64 if present else np.int8)
+def _tag(present: bool) -> bool | None:
+    return True if present else None
 
 
 def scene_features(sc: Scene) -> tuple:
-    """The scene's feature tags: one zero-length array per :data:`FEATURES` entry, int64
-    when the scene has it, int8 when not. The shading kernels dispatch on these dtypes
-    (:mod:`vrr_clinic.render.shading`), so numba compiles the render kernel for what the
-    scene contains: a checker plane in a constant environment types neither the light
-    field, the environment map, image textures nor spheres, triangles and disks. Each
-    combination is its own signature of the same kernels, cached by numba."""
+    """The scene's feature tags: one per :data:`FEATURES` entry, True when the scene has
+    it, None when not. The shading kernels dispatch on their numba types, boolean or none
+    (:mod:`vrr_clinic.render.shading`; no data to carry, unlike zero-length arrays), so
+    numba compiles the render kernel for what the scene contains: a checker plane in a
+    constant environment types neither the light field, the environment map, image
+    textures nor spheres, triangles and disks. Each combination is its own signature of
+    the same kernels, cached by numba."""
     image = any(m[0] == KIND_IMAGE for m in sc.textures.meta)
     return (_tag(sc.planes.shape[0] > 0), _tag(sc.spheres.shape[0] > 0),
             _tag(sc.tris.shape[0] > 0), _tag(sc.disks.shape[0] > 0),

@@ -38,7 +38,7 @@ def _unpack(scene):
 
 # ------------------------------------------------------------------- feature gates
 # A packed scene ends with its feature tags (:func:`vrr_clinic.render.scene.scene_features`:
-# zero-length arrays, int64 when the scene has the feature, int8 when not). Each gate below
+# True when the scene has the feature, None when not). Each gate below
 # is a numba-only function whose overload compiles to the feature's code for a present tag
 # and to a constant for an absent one, so the render kernel is typed and compiled for what
 # the scene contains. An absent feature's code is never reached (no primitive of that
@@ -59,7 +59,7 @@ def _hit_gate(hit):
 
     @overload(gate, inline="always")
     def _ol(tag, A, i, ox, oy, oz, dx, dy, dz):
-        return some if tag.dtype == types.int64 else none
+        return some if not isinstance(tag, types.NoneType) else none
 
     return gate
 
@@ -83,7 +83,7 @@ def _lf_none(tag, ox, oy, oz, dx, dy, dz, lf_meta, lf_n, lf_data):
 
 @overload(_light_field, inline="always")
 def _light_field_ol(tag, ox, oy, oz, dx, dy, dz, lf_meta, lf_n, lf_data):
-    return _lf_some if tag.dtype == types.int64 else _lf_none
+    return _lf_some if not isinstance(tag, types.NoneType) else _lf_none
 
 
 def _env_map(tag, image, env_L, env_tex, dx, dy, dz, tex_meta, tex_dark, tex_pix):
@@ -108,7 +108,7 @@ def _env_none(tag, image, env_L, env_tex, dx, dy, dz, tex_meta, tex_dark, tex_pi
 
 @overload(_env_map, inline="always")
 def _env_map_ol(tag, image, env_L, env_tex, dx, dy, dz, tex_meta, tex_dark, tex_pix):
-    return _env_some if tag.dtype == types.int64 else _env_none
+    return _env_some if not isinstance(tag, types.NoneType) else _env_none
 
 
 def _plane_hit_radiance(tag, image, planes, ptex, i, t, ox, oy, oz, dx, dy, dz, tex_meta,
@@ -131,7 +131,7 @@ def _plane_none(tag, image, planes, ptex, i, t, ox, oy, oz, dx, dy, dz, tex_meta
 @overload(_plane_hit_radiance, inline="always")
 def _plane_hit_radiance_ol(tag, image, planes, ptex, i, t, ox, oy, oz, dx, dy, dz, tex_meta,
                            tex_dark, tex_pix):
-    return _plane_some if tag.dtype == types.int64 else _plane_none
+    return _plane_some if not isinstance(tag, types.NoneType) else _plane_none
 
 
 # ------------------------------------------------------------------- shading

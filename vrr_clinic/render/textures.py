@@ -208,7 +208,7 @@ def _image_some(image, tid, s, t, tex_meta, tex_pix):
 
 @overload(_image_lookup, inline="always")
 def _image_lookup_ol(image, tid, s, t, tex_meta, tex_pix):
-    return _image_some if image.dtype == types.int64 else _image_none
+    return _image_some if not isinstance(image, types.NoneType) else _image_none
 
 
 @njit(cache=True, inline="always")
