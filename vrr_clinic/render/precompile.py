@@ -48,7 +48,9 @@ def render_signature(cam, scene, spp: int = 16) -> tuple:
 
 
 def needed() -> bool:
-    """True when the render kernel has no cached machine code at all (a first run)."""
+    """True when the render kernel has no cached machine code at all (a first run). A
+    scene of another kind (its own build, :func:`vrr_clinic.render.scene.scene_features`)
+    on a machine that has cached some build compiles in this process."""
     from .integrator import _render_chunks
 
     try:
