@@ -28,6 +28,9 @@ def _jobs() -> dict[str, list[list[str]]]:
 
     demo = sample_patient("demo")
     scene = str(charts_dir() / "scenes" / "checker_1m.toml")
+    # the render kernel is built for what a scene holds (a procedural plane; an
+    # image-textured chart with an environment, as the retina stage's): one job each
+    chart = str(charts_dir() / "scenes" / "snellen_6m.toml")
     geo = ["--optics", "geometric", "--json"]
     return {
         # one-thread (< 32,768 rays) and multi-thread traces, the correction
@@ -45,7 +48,9 @@ def _jobs() -> dict[str, list[list[str]]]:
         "render": [["trace", scene, "--camera", "dgauss.50mm", "--focus-m", "1", "--width",
                     "48", "--height", "48", "--spp", "2", "--json", "-o", "trace.exr"],
                    ["trace", scene, "--camera", "navarro", "--width", "32", "--height",
-                    "32", "--spp", "2", "--json", "-o", "eye.exr"]],
+                    "32", "--spp", "2", "--json", "-o", "eye.exr"],
+                   ["trace", chart, "--camera", "navarro", "--width", "32", "--height",
+                    "32", "--spp", "2", "--json", "-o", "chart.exr"]],
         # the clinic's own stages at the quality they run at by default (no report)
         "clinic": [["patient", "run", str(demo), "--quality", "standard", "--no-cache",
                     "--json"]],
