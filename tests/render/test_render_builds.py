@@ -87,8 +87,17 @@ def scenes(tmp_path_factory):
     return _scenes(tmp_path_factory.mktemp("builds"))
 
 
-@pytest.mark.parametrize("name", ["everything", "checker plane", "spheres and disks",
-                                  "light field", "environment map", "mesh (BVH)"])
+# Every feature's gate is off in the checker plane's build (planes only) and the planes'
+# in the mesh's, so those two and the all-feature scene (the full build itself) run by
+# default; scenes with one other feature each compile one more build apiece (5-8 s from an
+# empty cache) and run with ``-m slow``.
+_SLOW = pytest.mark.slow
+
+
+@pytest.mark.parametrize("name", ["everything", "checker plane", "mesh (BVH)",
+                                  pytest.param("spheres and disks", marks=_SLOW),
+                                  pytest.param("light field", marks=_SLOW),
+                                  pytest.param("environment map", marks=_SLOW)])
 def test_each_scene_build_equals_the_full_build(scenes, name):
     cam = make_camera("dgauss.50mm", focus_m=1.0)
     own = _render(cam, parse_scene(scenes[name]), full=False)
