@@ -82,20 +82,6 @@ def _render(cam, sc: Scene, full: bool) -> dict:
     return render(cam, sc, width=24, height=16, spp=4, fov_deg=25.0, adaptive=0.3)
 
 
-@pytest.fixture(autouse=True)
-def _scene_builds(monkeypatch):
-    """The scenes' own builds, as a user's renders get them (the suite's conftest gives
-    every other test the full build)."""
-    monkeypatch.delenv("VRR_RENDER_BUILD", raising=False)
-
-
-def test_one_build_for_all_on_request(monkeypatch):
-    own = _tags(load_scene(charts_dir() / "scenes" / "checker_1m.toml"))
-    monkeypatch.setenv("VRR_RENDER_BUILD", "full")
-    full = _tags(load_scene(charts_dir() / "scenes" / "checker_1m.toml"))
-    assert not all(own.values()) and all(full.values())
-
-
 @pytest.fixture(scope="module")
 def scenes(tmp_path_factory):
     return _scenes(tmp_path_factory.mktemp("builds"))

@@ -21,7 +21,6 @@ Rays that miss all geometry query the optional two-plane light field, then the e
 from __future__ import annotations
 
 import math
-import os
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -212,15 +211,7 @@ def _pack(sc: Scene) -> tuple:
             np.array([use], np.int64 if use else np.int8),
             tex_meta, tex_dark, tex_pix, env, c(lf_meta, dtype=np.float64),
             c(lf_n, dtype=np.int64), c(lf_data, dtype=np.float32),
-            _all_features() if _one_build_for_all() else scene_features(sc))
-
-
-def _one_build_for_all() -> bool:
-    """``VRR_RENDER_BUILD=full``: every scene takes the full build (one compilation of the
-    render kernel for every kind of scene, instead of one per kind; the images are the
-    same bit for bit). For a session that renders many kinds of scenes from an empty
-    cache, such as the test suite."""
-    return os.environ.get("VRR_RENDER_BUILD", "").strip().lower() == "full"
+            scene_features(sc))
 
 
 #: what a packed scene's feature tags name, in order (see :func:`scene_features`)
@@ -246,15 +237,11 @@ def scene_features(sc: Scene) -> tuple:
             _tag(sc.light_field is not None), _tag(sc.env_tex >= 0), _tag(image))
 
 
-def _all_features() -> tuple:
-    return tuple(_tag(True) for _ in FEATURES)
-
-
 def full_build(packed: tuple) -> tuple:
     """A packed scene with every feature tag set: the render kernel's full build (every
     primitive kind, light field, environment map, image textures), for tests comparing it
     with the scene's own build."""
-    return packed[:-1] + (_all_features(),)
+    return packed[:-1] + (tuple(_tag(True) for _ in FEATURES),)
 
 
 # --------------------------------------------------------------------------------------
