@@ -4,12 +4,11 @@ the environment map, image textures or the other primitive kinds."""
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 import pytest
 from numba import njit, typeof
 
+from tests.support.meshes import grid_mesh
 from vrr_clinic.imageio import write_exr
 from vrr_clinic.render import shading
 from vrr_clinic.render.camera_setup import make_camera
@@ -21,15 +20,7 @@ from vrr_clinic.resources import charts_dir
 
 
 def _mesh(n, z_m):
-    verts, faces = [], []
-    for i in range(n):
-        for j in range(n):
-            verts.append([i * 0.03 - 0.15, j * 0.03 - 0.05, z_m + 0.01 * math.sin(i + j)])
-    for i in range(n - 1):
-        for j in range(n - 1):
-            a = i * n + j
-            faces += [[a, a + 1, a + n], [a + 1, a + n + 1, a + n]]
-    return verts, faces
+    return grid_mesh(n, z_m, pitch_m=0.03, origin_m=(-0.15, -0.05))
 
 
 def _scenes(tmp_path) -> dict[str, dict]:

@@ -5,6 +5,7 @@ import math
 import numpy as np
 import pytest
 
+from tests.support.meshes import grid_mesh
 from vrr_clinic.errors import UserError
 from vrr_clinic.imageio import write_exr
 from vrr_clinic.render.scene import load_scene, parse_scene
@@ -51,20 +52,8 @@ def test_sphere_intersection_matches_geometry():
     assert np.all(L[deg < edge - 0.05] == 7.0) and np.all(L[deg > edge + 0.05] == 1.0)
 
 
-def _grid_mesh(n, z_m):
-    verts, faces = [], []
-    for i in range(n):
-        for j in range(n):
-            verts.append([i * 0.02 - 0.1, j * 0.02 - 0.1, z_m + 0.01 * math.sin(i + j)])
-    for i in range(n - 1):
-        for j in range(n - 1):
-            a = i * n + j
-            faces += [[a, a + 1, a + n], [a + 1, a + n + 1, a + n]]
-    return verts, faces
-
-
 def test_bvh_matches_brute_force():
-    v1, f1 = _grid_mesh(12, 0.8)
+    v1, f1 = grid_mesh(12, 0.8)
     data = {"mesh": [{"vertices_m": v1, "faces": f1, "luminance": 5.0}],
             "sphere": [{"center_m": [0.05, 0.02, 0.6], "radius_m": 0.03, "luminance": 9.0}],
             "plane": [{"distance_m": 1.5, "size_m": [1, 1], "texture": "checker"}],
